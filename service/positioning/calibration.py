@@ -1,0 +1,204 @@
+"""Calibration of the path-loss exponent λ from AP-to-AP RSSI (patent steps 21, 22).
+
+One AP of a subgrid is the reference; the other three are its peers. The reference hears
+each peer's probe frames at a known, surveyed distance ``l_peer`` (m), so each peer gives
+``λ_peer = (A − T̄_peer) / (10·log10(l_peer))`` from the Gaussian-filtered RSSI ``T̄_peer``
+(dBm); λ is the mean over the peers used.
+
+Bias users must know: the default filter bounds (0.15, 3.09) keep the upper part of the
+RSSI distribution, so ``T̄`` reads about ``0.70·σ`` dB stronger than the mean RSSI for
+shadowing σ. λ therefore comes out low by about ``0.70·σ / (10·log10(l_peer))`` per peer:
+with σ = 2 dB at 20 m that is 0.108. :func:`expected_lambda` gives the exact prediction.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+from service.positioning.ranging import (
+    DEFAULT_FILTER_BOUNDS,
+    FilterBounds,
+    gaussian_filter,
+    truncated_normal_shift,
+)
+
+DEFAULT_MIN_SAMPLES = 5
+DEFAULT_LAMBDA_BOUNDS = (1.0, 8.0)
+MIN_PEER_DISTANCE_M = 1.0
+"""A peer nearer than this says nothing about λ: ``log10(l)`` is at or near zero."""
+
+
+@dataclass(frozen=True, slots=True)
+class PeerSamples:
+    """What the reference AP heard from one peer: the surveyed distance (m) and RSSI (dBm)."""
+
+    distance_m: float
+    rssi_dbm: Sequence[float]
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationResult:
+    """One calibration attempt, accepted or rejected.
+
+    ``lam`` is the λ computed (``None`` when no peer qualified); ``lambda_in_force`` is what
+    ranging uses after the attempt: ``lam`` when accepted, else the previous λ. ``filtered``
+    holds ``T̄`` (dBm) and ``peer_lambdas`` ``λ_peer`` of the peers used; ``counts`` the
+    sample count of every peer; ``reason`` says why a rejected attempt was rejected.
+    """
+
+    accepted: bool
+    lam: float | None
+    lambda_in_force: float
+    a_dbm: float
+    filtered: dict[str, float]
+    counts: dict[str, int]
+    peer_lambdas: dict[str, float] = field(default_factory=dict)
+    reason: str | None = None
+
+
+def _check_bounds(bounds: tuple[float, float]) -> tuple[float, float]:
+    lo, hi = float(bounds[0]), float(bounds[1])
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= hi):
+        raise ValueError(f"λ bounds must be finite with 0 < lo <= hi, got {bounds!r}")
+    return lo, hi
+
+
+def calibrate_lambda(
+    a_dbm: float,
+    peers: Mapping[str, PeerSamples],
+    previous_lambda: float,
+    *,
+    min_samples: int = DEFAULT_MIN_SAMPLES,
+    bounds: tuple[float, float] = DEFAULT_LAMBDA_BOUNDS,
+    filter_bounds: FilterBounds = DEFAULT_FILTER_BOUNDS,
+) -> CalibrationResult:
+    """λ for one subgrid from its reference AP's samples of its peers (ALGORITHM.md).
+
+    Only peers with at least ``min_samples`` samples and a true distance above 1 m are
+    used. No such peer: rejected with ``lam = None``. λ outside ``bounds`` (inclusive):
+    rejected with the computed λ recorded. Either way ``lambda_in_force`` stays
+    ``previous_lambda``. ``a_dbm`` is the subgrid's A (dBm at 1 m).
+    """
+    lo, hi = _check_bounds(bounds)
+    if min_samples < 1:
+        raise ValueError(f"min_samples must be at least 1, got {min_samples!r}")
+    counts = {label: len(p.rssi_dbm) for label, p in peers.items()}
+    filtered: dict[str, float] = {}
+    peer_lambdas: dict[str, float] = {}
+    for label, peer in peers.items():
+        if counts[label] < min_samples or not peer.distance_m > MIN_PEER_DISTANCE_M:
+            continue
+        t_bar = gaussian_filter(peer.rssi_dbm, filter_bounds)
+        assert t_bar is not None  # at least min_samples >= 1 samples
+        filtered[label] = t_bar
+        peer_lambdas[label] = (a_dbm - t_bar) / (10.0 * math.log10(peer.distance_m))
+    if not peer_lambdas:
+        return CalibrationResult(
+            False,
+            None,
+            previous_lambda,
+            a_dbm,
+            filtered,
+            counts,
+            peer_lambdas,
+            f"no peer has at least {min_samples} samples and a distance above "
+            f"{MIN_PEER_DISTANCE_M:g} m (counts {counts})",
+        )
+    lam = math.fsum(peer_lambdas.values()) / len(peer_lambdas)
+    if not lo <= lam <= hi:
+        return CalibrationResult(
+            False,
+            lam,
+            previous_lambda,
+            a_dbm,
+            filtered,
+            counts,
+            peer_lambdas,
+            f"λ = {lam:.4g} is outside the plausible range [{lo:g}, {hi:g}]",
+        )
+    return CalibrationResult(True, lam, lam, a_dbm, filtered, counts, peer_lambdas)
+
+
+def expected_lambda(
+    true_lambda: float,
+    sigma_db: float,
+    peer_distances_m: Sequence[float],
+    filter_bounds: FilterBounds = DEFAULT_FILTER_BOUNDS,
+) -> float:
+    """λ that :func:`calibrate_lambda` converges to on a log-normal channel, filter included.
+
+    With many samples per peer, ``T̄_peer → RSSI(l_peer) + shift·σ`` where ``shift`` is
+    :func:`~service.positioning.ranging.truncated_normal_shift`; so each
+    ``λ_peer → λ − shift·σ / (10·log10(l_peer))`` and λ is their mean.
+    """
+    shift = truncated_normal_shift(filter_bounds) * sigma_db
+    terms = [true_lambda - shift / (10.0 * math.log10(l)) for l in peer_distances_m]
+    return math.fsum(terms) / len(terms)
+
+
+@dataclass(frozen=True, slots=True)
+class JointFit:
+    """Extension: A (dBm at 1 m) and λ fitted together by least squares."""
+
+    accepted: bool
+    a_dbm: float | None
+    lam: float | None
+    filtered: dict[str, float]
+    counts: dict[str, int]
+    reason: str | None = None
+
+
+def fit_a_and_lambda(
+    peers: Mapping[str, PeerSamples],
+    *,
+    min_samples: int = DEFAULT_MIN_SAMPLES,
+    bounds: tuple[float, float] = DEFAULT_LAMBDA_BOUNDS,
+    filter_bounds: FilterBounds = DEFAULT_FILTER_BOUNDS,
+) -> JointFit:
+    """Extension beyond the patent: fit A and λ jointly over the peers.
+
+    Least squares of ``T̄_peer = A − λ·x_peer`` with ``x_peer = 10·log10(l_peer)`` over the
+    qualifying peers (same rules as :func:`calibrate_lambda`). Needs two peers at distinct
+    distances; λ outside ``bounds`` is rejected. The filter bias moves A up by about
+    ``0.70σ`` rather than λ down when the peers' distances are similar.
+    """
+    lo, hi = _check_bounds(bounds)
+    counts = {label: len(p.rssi_dbm) for label, p in peers.items()}
+    filtered: dict[str, float] = {}
+    xs: list[float] = []
+    for label, peer in peers.items():
+        if counts[label] < min_samples or not peer.distance_m > MIN_PEER_DISTANCE_M:
+            continue
+        t_bar = gaussian_filter(peer.rssi_dbm, filter_bounds)
+        assert t_bar is not None
+        filtered[label] = t_bar
+        xs.append(10.0 * math.log10(peer.distance_m))
+    ys = list(filtered.values())
+    n = len(xs)
+    mean_x = math.fsum(xs) / n if n else 0.0
+    sxx = math.fsum((x - mean_x) ** 2 for x in xs)
+    if n < 2 or sxx < 1e-9:
+        return JointFit(
+            False,
+            None,
+            None,
+            filtered,
+            counts,
+            "the joint fit needs two qualifying peers at distinct distances",
+        )
+    mean_y = math.fsum(ys) / n
+    slope = math.fsum((x - mean_x) * (y - mean_y) for x, y in zip(xs, ys, strict=True)) / sxx
+    lam = -slope
+    a_dbm = mean_y + lam * mean_x
+    if not lo <= lam <= hi:
+        return JointFit(
+            False,
+            a_dbm,
+            lam,
+            filtered,
+            counts,
+            f"λ = {lam:.4g} is outside the plausible range [{lo:g}, {hi:g}]",
+        )
+    return JointFit(True, a_dbm, lam, filtered, counts)
