@@ -54,8 +54,12 @@ def three_point_weighted_centroid(
     nearest = sorted(d, key=lambda label: (d[label], order[label]))[:3]
     i, j, k = sorted(nearest, key=order.__getitem__)
     aps = subgrid.aps
+    triples = ((i, j, k), (i, k, j), (j, k, i))
+    # Weights 1/(d_i + d_j) relative to the largest one, so micrometre distances cannot
+    # overflow them; the ratio, and so the centroid, is the same.
+    smallest_sum = min(d[a] + d[b] for a, b, _third in triples)
     x = y = total = 0.0
-    for a, b, third in ((i, j, k), (i, k, j), (j, k, i)):
+    for a, b, third in triples:
         ca, cb, da, db = aps[a], aps[b], d[a], d[b]
         relation = pair_relation(ca, da, cb, db, epsilon)
         if relation is PairRelation.INTERSECTING:
@@ -65,7 +69,7 @@ def three_point_weighted_centroid(
             point = tangent_point(ca, da, cb, db)
         else:
             point = inverse_distance_point(ca, da, cb, db)
-        w = 1.0 / (da + db)
+        w = smallest_sum / (da + db)
         x += w * point[0]
         y += w * point[1]
         total += w
@@ -78,48 +82,53 @@ def least_squares(
     distances: Mapping[str, float],
     *,
     clamp: bool = True,
+    max_iterations: int = LM_MAX_ITERATIONS,
 ) -> Fix:
     """Least-squares multilateration (case ``least_squares``), k ≥ 3.
 
     Minimises ``Σ (|p − c_i| − d_i)²`` over the heard APs by Levenberg–Marquardt from the
     subgrid's centre (the mean of its four APs), on plain floats (2 × 2 normal equations).
-    Stops when a step is below 1e-10 m or after 100 iterations. Fewer than three APs:
-    unresolved.
+    Stops when a step is below 1e-10 m or after ``max_iterations`` steps, accepted or not.
+    Fewer than three APs: unresolved.
     """
     d = check_distances(distances)
     if len(d) < 3:
         return _unresolved(d)
     circles = [(subgrid.aps[label], d[label]) for label in d]
-    p = _levenberg_marquardt(subgrid.centre, circles)
+    p = _levenberg_marquardt(subgrid.centre, circles, max_iterations)
     return Fix(subgrid.clamp(p) if clamp else p, p, "least_squares", len(d), tuple(d), d)
 
 
 def _cost_and_normal(
     p: Point, circles: list[tuple[Point, float]]
 ) -> tuple[float, float, float, float, float, float]:
-    """Cost Σr², JᵀJ (a, b; b, c) and Jᵀr (g0, g1) at ``p``."""
+    """Cost Σr², JᵀJ = (a, b; b, c) and Jᵀr = (g0, g1) at ``p``."""
     cost = a = b = c = g0 = g1 = 0.0
     for (cx, cy), di in circles:
         dx, dy = p[0] - cx, p[1] - cy
         rho = math.hypot(dx, dy)
         r = rho - di
         cost += r * r
-        if rho > 0.0:
-            jx, jy = dx / rho, dy / rho
-            a += jx * jx
-            b += jx * jy
-            c += jy * jy
-            g0 += jx * r
-            g1 += jy * r
+        # At a centre the gradient of |p − c| is undefined; a zero row leaves it out.
+        rho = max(rho, 1e-300)
+        jx, jy = dx / rho, dy / rho
+        a += jx * jx
+        b += jx * jy
+        c += jy * jy
+        g0 += jx * r
+        g1 += jy * r
     return cost, a, b, c, g0, g1
 
 
-def _levenberg_marquardt(start: Point, circles: list[tuple[Point, float]]) -> Point:
+def _levenberg_marquardt(
+    start: Point, circles: list[tuple[Point, float]], max_iterations: int
+) -> Point:
     p = start
     cost, a, b, c, g0, g1 = _cost_and_normal(p, circles)
     damping = 1e-3
-    for _ in range(LM_MAX_ITERATIONS):
-        # (JᵀJ + μ·diag(JᵀJ)) δ = −Jᵀr, with a floor so a flat direction stays solvable.
+    for _ in range(max_iterations):
+        # (JᵀJ + μ·diag(JᵀJ)) δ = −Jᵀr; the floor keeps a flat direction solvable. With
+        # three or more distinct centres JᵀJ has rank 2 away from the centres, so det > 0.
         aa = a + damping * max(a, 1e-12)
         cc = c + damping * max(c, 1e-12)
         det = aa * cc - b * b
@@ -130,10 +139,8 @@ def _levenberg_marquardt(start: Point, circles: list[tuple[Point, float]]) -> Po
         if trial_cost <= cost:
             p, cost, a, b, c, g0, g1 = trial, trial_cost, ta, tb, tc, tg0, tg1
             damping = max(damping / 10.0, 1e-12)
-            if math.hypot(step_x, step_y) < LM_STEP_TOLERANCE_M:
-                break
         else:
             damping *= 10.0
-            if damping > 1e12:
-                break
+        if math.hypot(step_x, step_y) < LM_STEP_TOLERANCE_M:
+            break
     return p

@@ -65,6 +65,31 @@ def _check_bounds(bounds: tuple[float, float]) -> tuple[float, float]:
     return lo, hi
 
 
+def _t_bar(samples: Sequence[float], filter_bounds: FilterBounds | None) -> float:
+    """Filtered RSSI of a non-empty sample set; ``None`` bounds give the plain mean."""
+    if filter_bounds is None:
+        return math.fsum(samples) / len(samples)
+    t_bar = gaussian_filter(samples, filter_bounds)
+    assert t_bar is not None  # the caller passes at least one sample
+    return t_bar
+
+
+def _filtered_peers(
+    peers: Mapping[str, PeerSamples], min_samples: int, filter_bounds: FilterBounds | None
+) -> tuple[dict[str, int], dict[str, float], dict[str, float]]:
+    """Sample counts of all peers; ``T̄`` and distance (m) of those that qualify."""
+    if min_samples < 1:
+        raise ValueError(f"min_samples must be at least 1, got {min_samples!r}")
+    counts = {label: len(p.rssi_dbm) for label, p in peers.items()}
+    filtered: dict[str, float] = {}
+    used: dict[str, float] = {}
+    for label, peer in peers.items():
+        if counts[label] >= min_samples and peer.distance_m > MIN_PEER_DISTANCE_M:
+            filtered[label] = _t_bar(peer.rssi_dbm, filter_bounds)
+            used[label] = peer.distance_m
+    return counts, filtered, used
+
+
 def calibrate_lambda(
     a_dbm: float,
     peers: Mapping[str, PeerSamples],
@@ -72,28 +97,21 @@ def calibrate_lambda(
     *,
     min_samples: int = DEFAULT_MIN_SAMPLES,
     bounds: tuple[float, float] = DEFAULT_LAMBDA_BOUNDS,
-    filter_bounds: FilterBounds = DEFAULT_FILTER_BOUNDS,
+    filter_bounds: FilterBounds | None = DEFAULT_FILTER_BOUNDS,
 ) -> CalibrationResult:
     """λ for one subgrid from its reference AP's samples of its peers (ALGORITHM.md).
 
     Only peers with at least ``min_samples`` samples and a true distance above 1 m are
     used. No such peer: rejected with ``lam = None``. λ outside ``bounds`` (inclusive):
     rejected with the computed λ recorded. Either way ``lambda_in_force`` stays
-    ``previous_lambda``. ``a_dbm`` is the subgrid's A (dBm at 1 m).
+    ``previous_lambda``. ``a_dbm`` is the subgrid's A (dBm at 1 m). ``filter_bounds=None``
+    turns the Gaussian filter off: ``T̄`` is then the plain mean, without the filter's bias.
     """
     lo, hi = _check_bounds(bounds)
-    if min_samples < 1:
-        raise ValueError(f"min_samples must be at least 1, got {min_samples!r}")
-    counts = {label: len(p.rssi_dbm) for label, p in peers.items()}
-    filtered: dict[str, float] = {}
-    peer_lambdas: dict[str, float] = {}
-    for label, peer in peers.items():
-        if counts[label] < min_samples or not peer.distance_m > MIN_PEER_DISTANCE_M:
-            continue
-        t_bar = gaussian_filter(peer.rssi_dbm, filter_bounds)
-        assert t_bar is not None  # at least min_samples >= 1 samples
-        filtered[label] = t_bar
-        peer_lambdas[label] = (a_dbm - t_bar) / (10.0 * math.log10(peer.distance_m))
+    counts, filtered, used = _filtered_peers(peers, min_samples, filter_bounds)
+    peer_lambdas = {
+        label: (a_dbm - filtered[label]) / (10.0 * math.log10(used[label])) for label in used
+    }
     if not peer_lambdas:
         return CalibrationResult(
             False,
@@ -155,26 +173,18 @@ def fit_a_and_lambda(
     *,
     min_samples: int = DEFAULT_MIN_SAMPLES,
     bounds: tuple[float, float] = DEFAULT_LAMBDA_BOUNDS,
-    filter_bounds: FilterBounds = DEFAULT_FILTER_BOUNDS,
+    filter_bounds: FilterBounds | None = DEFAULT_FILTER_BOUNDS,
 ) -> JointFit:
     """Extension beyond the patent: fit A and λ jointly over the peers.
 
     Least squares of ``T̄_peer = A − λ·x_peer`` with ``x_peer = 10·log10(l_peer)`` over the
     qualifying peers (same rules as :func:`calibrate_lambda`). Needs two peers at distinct
-    distances; λ outside ``bounds`` is rejected. The filter bias moves A up by about
-    ``0.70σ`` rather than λ down when the peers' distances are similar.
+    distances; λ outside ``bounds`` is rejected. The filter's bias, a constant shift of every
+    ``T̄``, then lands in A (about ``0.70σ`` too high) and leaves λ unbiased.
     """
     lo, hi = _check_bounds(bounds)
-    counts = {label: len(p.rssi_dbm) for label, p in peers.items()}
-    filtered: dict[str, float] = {}
-    xs: list[float] = []
-    for label, peer in peers.items():
-        if counts[label] < min_samples or not peer.distance_m > MIN_PEER_DISTANCE_M:
-            continue
-        t_bar = gaussian_filter(peer.rssi_dbm, filter_bounds)
-        assert t_bar is not None
-        filtered[label] = t_bar
-        xs.append(10.0 * math.log10(peer.distance_m))
+    counts, filtered, used = _filtered_peers(peers, min_samples, filter_bounds)
+    xs = [10.0 * math.log10(distance) for distance in used.values()]
     ys = list(filtered.values())
     n = len(xs)
     mean_x = math.fsum(xs) / n if n else 0.0

@@ -102,7 +102,8 @@ def fuse(
 
 
 def _unit_heading(heading: Sequence[float], fallback: Point) -> Point:
-    hx, hy = check_point("heading", heading)
+    # A direction, not a place: any finite length will do.
+    hx, hy = check_point("heading", heading, limit=math.inf)
     # Scale first so that tiny or huge headings normalise without underflow or overflow.
     scale = max(abs(hx), abs(hy))
     if scale == 0.0:

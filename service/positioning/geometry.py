@@ -145,11 +145,11 @@ def midpoint(p: Point, q: Point) -> Point:
     return (0.5 * (p[0] + q[0]), 0.5 * (p[1] + q[1]))
 
 
-def check_point(name: str, value: Sequence[float]) -> Point:
-    """Validate an ``(x, y)`` pair of finite coordinates (m) where it enters the core.
+def check_point(name: str, value: Sequence[float], limit: float = MAX_COORDINATE_M) -> Point:
+    """Validate an ``(x, y)`` pair of finite numbers where it enters the core.
 
-    Raises ``ValueError`` naming ``name`` for anything else, or for a coordinate beyond
-    1e9 m, where squared lengths would lose all precision.
+    Raises ``ValueError`` naming ``name`` for anything else, or for a component beyond
+    ``limit`` (default 1e9 m, beyond which squared lengths lose all precision).
     """
     if isinstance(value, str | bytes):
         raise ValueError(f"{name} must be an (x, y) pair of numbers, got {value!r}")
@@ -159,8 +159,8 @@ def check_point(name: str, value: Sequence[float]) -> Point:
         raise ValueError(f"{name} must be an (x, y) pair of numbers, got {value!r}") from None
     if not (math.isfinite(x) and math.isfinite(y)):
         raise ValueError(f"{name} ({x!r}, {y!r}) is not finite")
-    if abs(x) > MAX_COORDINATE_M or abs(y) > MAX_COORDINATE_M:
-        raise ValueError(f"{name} ({x!r}, {y!r}) exceeds {MAX_COORDINATE_M:g} m in magnitude")
+    if abs(x) > limit or abs(y) > limit:
+        raise ValueError(f"{name} ({x!r}, {y!r}) exceeds {limit:g} m in magnitude")
     return (x, y)
 
 
