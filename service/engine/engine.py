@@ -1,0 +1,577 @@
+"""The engine: observations in, fixes and calibrations out, with time passed in.
+
+Synchronous and single-threaded; all state lives in plain objects. The centre drives it
+with the real clock, the evaluation with simulated time, in exactly the same way:
+
+* :meth:`Engine.observe` / :meth:`Engine.ingest` for each observation (AP-to-AP samples
+  go to the calibration store, vehicle samples into their window);
+* :meth:`Engine.advance` with the current time closes every window whose end plus the
+  grace period has passed and returns its fixes;
+* :meth:`Engine.calibrate_due` with the current time recalibrates every subgrid due.
+
+Windows (ALGORITHM.md, "Which subgrid, which moment"): per vehicle MAC, by the AP's capture
+time, ``index = floor(ts / window_s)``; a window closes when the clock passes
+``(index + 1)·window_s + grace_s``; a sample for a closed window is late (counted, dropped);
+samples may arrive in any order while their window is open. Several samples of one AP in a
+window are Gaussian-filtered; the fix time is the mean capture time of all its samples.
+
+Choices where ALGORITHM.md is silent:
+
+* A vehicle's heading for k = 1 is the direction from its previous fix to its latest one,
+  when they are no further apart in time than ``k1_max_age_s`` and at least
+  ``heading_min_move_m`` apart; otherwise unknown (the road's u).
+* The baselines need k ≥ 3; on windows with fewer APs they give an unresolved fix, which
+  the evaluation counts against their availability.
+* Memory is bounded: at most ``max_open_windows`` open (MAC, window) accumulators and
+  ``max_samples_per_ap`` samples per AP per window; what does not fit is counted, not kept.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections import Counter, deque
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+
+from ap_agent.wire import Observation
+from service.engine.registry import APInfo, Registry, RoadInfo, SubgridInfo
+from service.positioning import (
+    LABELS,
+    CalibrationResult,
+    FilterBounds,
+    Fix,
+    PeerSamples,
+    Subgrid,
+    calibrate_lambda,
+    fuse,
+    gaussian_filter,
+    least_squares,
+    rssi_to_distance,
+    three_point_weighted_centroid,
+)
+
+
+class Method(Enum):
+    """How a window becomes a position. ``*_fixed`` variants range with λ0 only."""
+
+    PATENT = "patent"
+    THREE_POINT = "three_point"
+    LEAST_SQUARES = "least_squares"
+    PATENT_FIXED = "patent_fixed"
+    THREE_POINT_FIXED = "three_point_fixed"
+    LEAST_SQUARES_FIXED = "least_squares_fixed"
+
+    @property
+    def fixed(self) -> bool:
+        """Whether this method ignores calibration and ranges with λ0."""
+        return self.value.endswith("_fixed")
+
+    @property
+    def base(self) -> str:
+        """The fusion rule without the model variant: patent, three_point or least_squares."""
+        return self.value.removesuffix("_fixed")
+
+
+@dataclass(frozen=True, slots=True)
+class EngineSettings:
+    """Windowing, ranging, fusion, track and calibration parameters (units in names)."""
+
+    window_s: float = 1.0
+    grace_s: float = 0.5
+    filter_bounds: FilterBounds = field(default_factory=FilterBounds)
+    d_min_m: float = 0.5
+    d_max_m: float = 300.0
+    epsilon_m: float = 0.01
+    clamp_to_subgrid: bool = True
+    k1_max_age_s: float = 5.0
+    heading_min_move_m: float = 0.05
+    track_idle_s: float = 60.0
+    calibration_interval_s: float = 60.0
+    calibration_window_s: float = 120.0
+    calibration_min_samples: int = 5
+    lambda_bounds: tuple[float, float] = (1.0, 8.0)
+    calibration_filter_bounds: FilterBounds = field(default_factory=FilterBounds)
+    max_open_windows: int = 200_000
+    max_samples_per_ap: int = 256
+    max_calibration_samples: int = 10_000
+
+    def __post_init__(self) -> None:
+        positive = {
+            "window_s": self.window_s,
+            "d_min_m": self.d_min_m,
+            "k1_max_age_s": self.k1_max_age_s,
+            "track_idle_s": self.track_idle_s,
+            "calibration_interval_s": self.calibration_interval_s,
+            "calibration_window_s": self.calibration_window_s,
+        }
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if not (math.isfinite(self.grace_s) and self.grace_s >= 0):
+            raise ValueError(f"grace_s must be a number >= 0, got {self.grace_s!r}")
+        if not self.d_max_m > self.d_min_m:
+            raise ValueError(f"d_max_m {self.d_max_m!r} must exceed d_min_m {self.d_min_m!r}")
+        for name in ("max_open_windows", "max_samples_per_ap", "max_calibration_samples"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1")
+
+
+@dataclass(frozen=True, slots=True)
+class APReading:
+    """What one AP contributed to a fix: its id, filtered RSSI (dBm), sample count and the
+    ranged distance (m)."""
+
+    ap_id: str
+    rssi_dbm: float
+    samples: int
+    distance_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class PositionFix:
+    """One window's result for one vehicle and one method (the REST/zenoh fix, DESIGN.md).
+
+    ``x``, ``y`` (site frame) and ``s``, ``t`` (road frame) in metres are ``None`` when the
+    window was unresolved. ``ts`` is the mean capture time of the window's samples (s).
+    ``aps`` maps the subgrid labels heard to their readings; ``lam`` and ``a_dbm`` are the
+    λ and A the ranging used.
+    """
+
+    mac: str
+    ts: float
+    window: int
+    method: str
+    road_id: str
+    subgrid_id: str
+    k: int
+    case: str
+    x: float | None
+    y: float | None
+    s: float | None
+    t: float | None
+    aps: dict[str, APReading]
+    lam: float
+    a_dbm: float
+    unclamped: tuple[float, float] | None = None
+
+    @property
+    def resolved(self) -> bool:
+        return self.x is not None
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationAttempt:
+    """One calibration attempt of one subgrid at time ``at`` (s), accepted or not."""
+
+    subgrid_id: str
+    at: float
+    reference: str
+    peer_ap_ids: dict[str, str]
+    result: CalibrationResult
+
+
+@dataclass(slots=True)
+class _Window:
+    """Samples of one MAC in one window: per AP its RSSI list; capture-time sum and count."""
+
+    rssi: dict[str, list[float]] = field(default_factory=dict)
+    ts_sum: float = 0.0
+    count: int = 0
+
+
+@dataclass(slots=True)
+class _Track:
+    """What one method remembers of one vehicle between windows."""
+
+    last_seen: float
+    position: tuple[float, float] | None = None
+    position_ts: float = -math.inf
+    subgrid_id: str | None = None
+    heading: tuple[float, float] | None = None
+
+
+@dataclass(slots=True)
+class _SubgridState:
+    info: SubgridInfo
+    geometry: Subgrid
+    lam: float
+    last_attempt: float = -math.inf
+
+
+@dataclass
+class EngineStats:
+    """Counters since start (monotonic) and gauges (current sizes)."""
+
+    accepted: int = 0
+    calibration_samples: int = 0
+    rejected: Counter[str] = field(default_factory=Counter)
+    windows_closed: int = 0
+    fixes: Counter[str] = field(default_factory=Counter)
+    """Per ``method:case``."""
+    tracks_forgotten: int = 0
+    calibrations: Counter[str] = field(default_factory=Counter)
+    """``accepted`` and ``rejected`` attempts."""
+
+
+class Engine:
+    """Windows per vehicle MAC, subgrid choice, ranging, fusion, tracks and calibration.
+
+    ``methods`` are computed side by side on every closed window (the centre runs one, the
+    evaluation all of them on identical input). ``vehicle_id`` maps a raw vehicle MAC to
+    the id the engine keeps and reports (pseudonymisation); AP MACs are never mapped.
+    """
+
+    def __init__(
+        self,
+        registry: Registry,
+        settings: EngineSettings | None = None,
+        methods: Sequence[Method | str] = (Method.PATENT,),
+        vehicle_id: Callable[[str], str] | None = None,
+    ) -> None:
+        self.settings = settings or EngineSettings()
+        self.methods = tuple(Method(m) for m in methods)
+        if not self.methods:
+            raise ValueError("an engine needs at least one method")
+        self.stats = EngineStats()
+        self._vehicle_id = vehicle_id
+        self._open: dict[int, dict[str, _Window]] = {}
+        self._open_heap: list[int] = []
+        self._open_count = 0
+        self._closed_through = -(2**62)
+        self._tracks: dict[Method, dict[str, _Track]] = {m: {} for m in self.methods}
+        self._last_prune = -math.inf
+        self._samples: dict[tuple[str, str], deque[tuple[float, float]]] = {}
+        self._subgrids: dict[str, _SubgridState] = {}
+        self.registry = registry
+        self.set_registry(registry)
+
+    # -- registry --------------------------------------------------------------------
+
+    def set_registry(self, registry: Registry) -> None:
+        """Take a new registry now; λ, tracks, open windows and samples carry over.
+
+        A subgrid keeps its current λ across a reload unless the registry brings a newer
+        accepted value; new subgrids start from ``lambda_current`` or λ0.
+        """
+        if not registry.geometry and registry.subgrids:
+            registry = Registry.validated(registry.roads, registry.aps, registry.subgrids)
+        self.registry = registry
+        self._roads: dict[str, RoadInfo] = {r.road_id: r for r in registry.roads}
+        self._aps: dict[str, APInfo] = {a.ap_id: a for a in registry.aps}
+        self._ap_by_mac: dict[str, str] = {a.mac: a.ap_id for a in registry.aps}
+        states: dict[str, _SubgridState] = {}
+        by_ap: dict[str, list[tuple[_SubgridState, str]]] = {}
+        for info in registry.subgrids:
+            old = self._subgrids.get(info.subgrid_id)
+            lam = info.lambda_current if info.lambda_current is not None else info.lambda0
+            if old is not None and old.info.lambda0 == info.lambda0:
+                lam = old.lam
+            state = _SubgridState(info, registry.geometry[info.subgrid_id], lam)
+            if old is not None:
+                state.last_attempt = old.last_attempt
+            states[info.subgrid_id] = state
+            for label, ap_id in zip(LABELS, info.ap_ids, strict=True):
+                by_ap.setdefault(ap_id, []).append((state, label))
+        self._subgrids = states
+        self._subgrids_of_ap = by_ap
+
+    def lambda_of(self, subgrid_id: str) -> float:
+        """Current λ of a subgrid (λ0 until a calibration is accepted)."""
+        return self._subgrids[subgrid_id].lam
+
+    @property
+    def open_windows(self) -> int:
+        """(MAC, window) accumulators currently open."""
+        return self._open_count
+
+    def track_count(self, method: Method | str = Method.PATENT) -> int:
+        """Vehicles currently tracked by ``method``."""
+        return len(self._tracks[Method(method)])
+
+    # -- ingest ----------------------------------------------------------------------
+
+    def observe(self, ap_id: str, mac: str, rssi: float, ts: float) -> str | None:
+        """Take one validated observation heard by ``ap_id``; return a reject cause or None.
+
+        Causes: ``unknown_ap`` (the receiving AP is not registered), ``late`` (its window
+        has closed), ``overflow`` (the open-window or per-AP sample bound is reached).
+        """
+        if ap_id not in self._aps:
+            self.stats.rejected["unknown_ap"] += 1
+            return "unknown_ap"
+        peer = self._ap_by_mac.get(mac)
+        if peer is not None:
+            key = (ap_id, peer)
+            samples = self._samples.get(key)
+            if samples is None:
+                samples = self._samples[key] = deque(maxlen=self.settings.max_calibration_samples)
+            samples.append((ts, rssi))
+            self.stats.calibration_samples += 1
+            return None
+        index = math.floor(ts / self.settings.window_s)
+        if index <= self._closed_through:
+            self.stats.rejected["late"] += 1
+            return "late"
+        windows = self._open.get(index)
+        if windows is None:
+            windows = self._open[index] = {}
+            heapq.heappush(self._open_heap, index)
+        vehicle = mac if self._vehicle_id is None else self._vehicle_id(mac)
+        window = windows.get(vehicle)
+        if window is None:
+            if self._open_count >= self.settings.max_open_windows:
+                self.stats.rejected["overflow"] += 1
+                return "overflow"
+            window = windows[vehicle] = _Window()
+            self._open_count += 1
+        samples_of_ap = window.rssi.get(ap_id)
+        if samples_of_ap is None:
+            window.rssi[ap_id] = [rssi]
+        elif len(samples_of_ap) < self.settings.max_samples_per_ap:
+            samples_of_ap.append(rssi)
+        else:
+            self.stats.rejected["overflow"] += 1
+            return "overflow"
+        window.ts_sum += ts
+        window.count += 1
+        self.stats.accepted += 1
+        return None
+
+    def ingest(self, ap_id: str, observations: Iterable[Observation]) -> Counter[str]:
+        """Take a batch's observations; return their reject causes (empty when all fit)."""
+        causes: Counter[str] = Counter()
+        observe = self.observe
+        for o in observations:
+            cause = observe(ap_id, o.mac, o.rssi, o.ts)
+            if cause is not None:
+                causes[cause] += 1
+        return causes
+
+    def is_ap_mac(self, mac: str) -> bool:
+        """Whether ``mac`` belongs to a registered AP (an AP-to-AP sample)."""
+        return mac in self._ap_by_mac
+
+    # -- windows → fixes -------------------------------------------------------------
+
+    def advance(self, now: float) -> list[PositionFix]:
+        """Close every window whose end plus grace is before ``now``; return their fixes.
+
+        Fixes come in window order, then MAC order, then method order. Tracks idle for
+        longer than ``track_idle_s`` are forgotten (checked every tenth of that time).
+        """
+        w, g = self.settings.window_s, self.settings.grace_s
+        fixes: list[PositionFix] = []
+        heap = self._open_heap
+        while heap and (heap[0] + 1) * w + g < now:
+            index = heapq.heappop(heap)
+            windows = self._open.pop(index)
+            self._open_count -= len(windows)
+            for mac in sorted(windows):
+                fixes.extend(self._close(mac, index, windows[mac]))
+        # The highest window index whose deadline has passed, opened or not.
+        closed = math.floor((now - g) / w) - 1
+        while (closed + 2) * w + g < now:
+            closed += 1
+        while (closed + 1) * w + g >= now:
+            closed -= 1
+        self._closed_through = max(self._closed_through, closed)
+        # Pruning walks every track: do it every tenth of the idle time (at most 5 s), so a
+        # track is forgotten between track_idle_s and 1.1·track_idle_s after its last sample.
+        if now - self._last_prune >= min(self.settings.track_idle_s / 10.0, 5.0):
+            self._prune(now)
+        return fixes
+
+    def _close(self, mac: str, index: int, window: _Window) -> list[PositionFix]:
+        self.stats.windows_closed += 1
+        ts = window.ts_sum / window.count
+        bounds = self.settings.filter_bounds
+        filtered: dict[str, tuple[float, int]] = {}
+        for ap_id, samples in window.rssi.items():
+            value = gaussian_filter(samples, bounds)
+            assert value is not None  # every AP in the window has a sample
+            filtered[ap_id] = (value, len(samples))
+        out = []
+        for method in self.methods:
+            fix = self._resolve(method, mac, index, ts, filtered)
+            out.append(fix)
+            self.stats.fixes[f"{method.value}:{fix.case}"] += 1
+        return out
+
+    def _choose(
+        self, filtered: dict[str, tuple[float, int]], previous_subgrid: str | None
+    ) -> tuple[_SubgridState, dict[str, str]]:
+        """The subgrid with the largest k; ties: previous fix's, strongest sum, road order."""
+        heard: dict[str, dict[str, str]] = {}
+        states: dict[str, _SubgridState] = {}
+        sums: dict[str, float] = {}
+        for ap_id, (rssi, _n) in filtered.items():
+            for state, label in self._subgrids_of_ap.get(ap_id, ()):
+                sid = state.info.subgrid_id
+                labels = heard.get(sid)
+                if labels is None:
+                    heard[sid] = labels = {}
+                    states[sid] = state
+                    sums[sid] = 0.0
+                labels[label] = ap_id
+                sums[sid] += rssi
+        best = min(
+            heard,
+            key=lambda sid: (
+                -len(heard[sid]),
+                sid != previous_subgrid,
+                -sums[sid],
+                states[sid].info.order,
+                sid,  # APs heard on two roads: a stable order between equal candidates
+            ),
+        )
+        return states[best], heard[best]
+
+    def _resolve(
+        self,
+        method: Method,
+        mac: str,
+        index: int,
+        ts: float,
+        filtered: dict[str, tuple[float, int]],
+    ) -> PositionFix:
+        tracks = self._tracks[method]
+        track = tracks.get(mac)
+        if track is None:
+            track = tracks[mac] = _Track(last_seen=ts)
+        track.last_seen = max(track.last_seen, ts)
+        state, labels = self._choose(filtered, track.subgrid_id)
+        info = state.info
+        lam = info.lambda0 if method.fixed else state.lam
+        cfg = self.settings
+        distances: dict[str, float] = {}
+        readings: dict[str, APReading] = {}
+        for label in LABELS:
+            ap_id = labels.get(label)
+            if ap_id is None:
+                continue
+            rssi, n = filtered[ap_id]
+            d = rssi_to_distance(rssi, info.a_dbm, lam, cfg.d_min_m, cfg.d_max_m)
+            distances[label] = d
+            readings[label] = APReading(ap_id, rssi, n, d)
+        base = method.base
+        if base == "patent":
+            previous = None
+            heading = None
+            if track.position is not None and ts - track.position_ts <= cfg.k1_max_age_s:
+                previous = track.position
+                heading = track.heading
+            fix: Fix = fuse(
+                state.geometry,
+                distances,
+                previous,
+                heading,
+                clamp=cfg.clamp_to_subgrid,
+                epsilon=cfg.epsilon_m,
+            )
+        elif base == "three_point":
+            fix = three_point_weighted_centroid(
+                state.geometry, distances, clamp=cfg.clamp_to_subgrid, epsilon=cfg.epsilon_m
+            )
+        else:
+            fix = least_squares(state.geometry, distances, clamp=cfg.clamp_to_subgrid)
+        x = y = s = t = None
+        if fix.position is not None:
+            x, y = fix.position
+            s, t = self._roads[info.road_id].to_road(x, y)
+            self._update_track(track, fix.position, ts, info.subgrid_id)
+        return PositionFix(
+            mac=mac,
+            ts=ts,
+            window=index,
+            method=method.value,
+            road_id=info.road_id,
+            subgrid_id=info.subgrid_id,
+            k=fix.k,
+            case=fix.case,
+            x=x,
+            y=y,
+            s=s,
+            t=t,
+            aps=readings,
+            lam=lam,
+            a_dbm=info.a_dbm,
+            unclamped=fix.unclamped,
+        )
+
+    def _update_track(
+        self, track: _Track, position: tuple[float, float], ts: float, subgrid_id: str
+    ) -> None:
+        previous, previous_ts = track.position, track.position_ts
+        track.heading = None
+        if previous is not None and ts - previous_ts <= self.settings.k1_max_age_s:
+            dx, dy = position[0] - previous[0], position[1] - previous[1]
+            moved = math.hypot(dx, dy)
+            if moved >= self.settings.heading_min_move_m:
+                track.heading = (dx / moved, dy / moved)
+        track.position = position
+        track.position_ts = ts
+        track.subgrid_id = subgrid_id
+
+    def _prune(self, now: float) -> None:
+        self._last_prune = now
+        horizon = now - self.settings.track_idle_s
+        for tracks in self._tracks.values():
+            stale = [mac for mac, track in tracks.items() if track.last_seen < horizon]
+            for mac in stale:
+                del tracks[mac]
+            self.stats.tracks_forgotten += len(stale)
+        cutoff = now - self.settings.calibration_window_s
+        for key in [k for k, s in self._samples.items() if not s or s[-1][0] < cutoff]:
+            del self._samples[key]
+
+    # -- calibration -----------------------------------------------------------------
+
+    def calibrate_due(self, now: float) -> list[CalibrationAttempt]:
+        """Recalibrate every subgrid whose last attempt is ``calibration_interval_s`` old."""
+        interval = self.settings.calibration_interval_s
+        return [
+            self.calibrate(sid, now)
+            for sid, state in self._subgrids.items()
+            if now - state.last_attempt >= interval
+        ]
+
+    def calibrate(self, subgrid_id: str, now: float) -> CalibrationAttempt:
+        """Calibrate one subgrid now from its reference AP's samples of its peers.
+
+        Uses the samples captured in ``[now − calibration_window_s, now]``. An accepted λ
+        replaces the subgrid's current one; a rejected attempt keeps it. Raises
+        ``KeyError`` for an unknown subgrid.
+        """
+        state = self._subgrids[subgrid_id]
+        info = state.info
+        cfg = self.settings
+        ref_index = LABELS.index(info.reference)
+        ref_ap = info.ap_ids[ref_index]
+        ref = self._aps[ref_ap]
+        start = now - cfg.calibration_window_s
+        peers: dict[str, PeerSamples] = {}
+        peer_ids: dict[str, str] = {}
+        for label, ap_id in zip(LABELS, info.ap_ids, strict=True):
+            if ap_id == ref_ap:
+                continue
+            peer = self._aps[ap_id]
+            samples = self._samples.get((ref_ap, ap_id), ())
+            window = [rssi for ts, rssi in samples if start <= ts <= now]
+            distance = math.hypot(peer.x - ref.x, peer.y - ref.y)
+            peers[label] = PeerSamples(distance, window)
+            peer_ids[label] = ap_id
+        result = calibrate_lambda(
+            info.a_dbm,
+            peers,
+            state.lam,
+            min_samples=cfg.calibration_min_samples,
+            bounds=cfg.lambda_bounds,
+            filter_bounds=cfg.calibration_filter_bounds,
+        )
+        state.last_attempt = now
+        if result.accepted:
+            state.lam = result.lambda_in_force
+        self.stats.calibrations["accepted" if result.accepted else "rejected"] += 1
+        return CalibrationAttempt(subgrid_id, now, info.reference, peer_ids, result)
