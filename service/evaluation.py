@@ -1,0 +1,710 @@
+"""Accuracy and ranging evaluation: a simulated road through the engine, measured.
+
+``rssi-centre evaluate [--scenario NAME|FILE] [--seed N] [--out DIR]`` runs a scenario
+through :class:`~service.engine.Engine` on simulated time, exactly as the centre runs it on
+the real clock, and compares every fix with the simulator's ground truth.
+
+What is measured (and how):
+
+* Truth for a fix is the vehicle's true position at the fix's time (the mean capture time
+  of its window's samples).
+* Ranging: the relative error ``|d̂ − d| / d`` per (window, AP) of the patent method's
+  ranging with the recalibrated λ, against the same windows ranged with λ0 (the fixed
+  model); ``d`` is the true AP-vehicle distance at the fix's time.
+* Positioning, per method: mean, median and p90 error (m) over its fixes, availability
+  (share of windows with a fix), the same figures on the windows where every method has a
+  fix, and a per-k and per-case breakdown. The reference line is the error of always
+  answering the centre of the subgrid the patent method chose.
+* Every positioning figure twice: clamping into the subgrid on (the default) and off, each
+  from its own engine run, so k = 1 history follows the setting too.
+* The patent's claims: recalibration improves ranging by about 36% over the fixed model,
+  and the fusion improves positioning by about 42% over the three-point weighted centroid.
+  Each improvement is ``1 − error(method) / error(baseline)`` of the means; the verdict is
+  "reproduced" when the measured improvement reaches the claim, "partly" when it goes the
+  claimed way but falls short, "not reproduced" otherwise.
+
+Outputs in ``--out``: ``summary.json`` (every figure), ``windows.csv`` (one row per window
+and method and clamp setting), ``calibrations.csv``, and the plots ``error_cdf.png``,
+``lambda.png`` and ``error_by_k_case.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from ap_agent.sources.scenario import Scenario, ScenarioError, load_scenario
+from ap_agent.sources.simulator import RoadSimulator, SimulatedRoad
+from service.engine import (
+    APInfo,
+    CalibrationAttempt,
+    Engine,
+    EngineSettings,
+    Method,
+    PositionFix,
+    Registry,
+    RoadInfo,
+    SubgridInfo,
+)
+
+FloatArray = npt.NDArray[np.float64]
+Figures = dict[str, float]
+ByGroup = dict[str, dict[str, Figures]]
+"""Method → group (k or case) → figures."""
+
+METHODS: tuple[Method, ...] = (
+    Method.PATENT,
+    Method.PATENT_FIXED,
+    Method.THREE_POINT,
+    Method.LEAST_SQUARES,
+)
+CLAIM_RANGING = 0.36
+CLAIM_POSITIONING = 0.42
+ADVANCE_STEP_S = 0.1
+"""How often (simulated s) the engine's clock is advanced: an agent's batch period."""
+CALIBRATION_TICK_S = 1.0
+CHUNK_S = 30.0
+
+
+def registry_from_road(road: SimulatedRoad) -> Registry:
+    """The centre's registry for a simulated road (what the demo registers over REST).
+
+    The road frame's origin is the road's start and its heading the travel direction.
+    """
+    info = RoadInfo(road.road_id, road.origin[0], road.origin[1], road.heading_rad, road.road_id)
+    aps = [APInfo(ap.ap_id, ap.mac, road.road_id, ap.x, ap.y) for ap in road.aps]
+    subgrids = [
+        SubgridInfo(
+            sg.subgrid_id, road.road_id, sg.ap_ids, road.a_dbm, road.lambda0, order=sg.index
+        )
+        for sg in road.subgrids
+    ]
+    return Registry.validated([info], aps, subgrids)
+
+
+@dataclass
+class _Run:
+    """Everything one engine run produced."""
+
+    fixes: list[PositionFix] = field(default_factory=list)
+    calibrations: list[CalibrationAttempt] = field(default_factory=list)
+
+
+def simulate(
+    scenario: Scenario,
+    seed: int | None,
+    settings: EngineSettings,
+    methods: Sequence[Method],
+    clamps: Sequence[bool] = (True, False),
+) -> tuple[RoadSimulator, dict[bool, _Run], int]:
+    """Feed the whole scenario to one engine per clamp setting; return their outputs.
+
+    The engines' clock is the simulated capture time: each observation arrives when it is
+    captured, the clock advances every 0.1 s, calibration is checked every second and each
+    calibration round sends probe commands to the subgrid's peers, which the simulated APs
+    answer. Returns the simulator, the runs and the number of observations fed.
+    """
+    sim = RoadSimulator(scenario, seed)
+    registry = registry_from_road(sim.road)
+    engines = {
+        clamp: Engine(
+            registry,
+            EngineSettings(**{**_settings_dict(settings), "clamp_to_subgrid": clamp}),
+            methods,
+        )
+        for clamp in clamps
+    }
+    runs = {clamp: _Run() for clamp in clamps}
+    ap_ids = [ap.ap_id for ap in sim.road.aps]
+    peers_of_round = _probe_targets(registry)
+    start = sim.start_time
+    end = start + scenario.run.duration_s
+    next_advance = start + ADVANCE_STEP_S
+    next_calibration = start
+    fed = 0
+    t = start
+    while t < end:
+        chunk_end = min(t + CHUNK_S, end)
+        arrays = sim.observations(t, chunk_end)
+        macs = sim.macs
+        aps = arrays.ap_index.tolist()
+        mac_index = arrays.mac_index.tolist()
+        rssi = arrays.rssi.tolist()
+        ts_list = arrays.ts.tolist()
+        fed += len(ts_list)
+        observers = [engine.observe for engine in engines.values()]
+        for n, ts in enumerate(ts_list):
+            while ts >= next_advance:
+                for clamp, engine in engines.items():
+                    runs[clamp].fixes.extend(engine.advance(next_advance))
+                if next_advance >= next_calibration:
+                    due = [
+                        (clamp, engine.calibrate_due(next_advance))
+                        for clamp, engine in engines.items()
+                    ]
+                    for clamp, attempts in due:
+                        runs[clamp].calibrations.extend(attempts)
+                    if due and due[0][1]:
+                        _send_probes(sim, due[0][1], peers_of_round, next_advance, chunk_end)
+                    next_calibration += CALIBRATION_TICK_S
+                next_advance += ADVANCE_STEP_S
+            ap_id, mac, r = ap_ids[aps[n]], macs[mac_index[n]], rssi[n]
+            for observe in observers:
+                observe(ap_id, mac, r, ts)
+        t = chunk_end
+    final = end + settings.window_s + settings.grace_s + 1.0
+    for clamp, engine in engines.items():
+        runs[clamp].fixes.extend(engine.advance(final))
+    return sim, runs, fed
+
+
+def _settings_dict(settings: EngineSettings) -> dict[str, Any]:
+    return {name: getattr(settings, name) for name in settings.__dataclass_fields__}
+
+
+def _probe_targets(registry: Registry) -> dict[str, list[str]]:
+    """Per subgrid, the APs to probe at its calibration round: the reference's peers."""
+    labels = ("A", "B", "C", "D")
+    return {
+        sg.subgrid_id: [
+            ap for label, ap in zip(labels, sg.ap_ids, strict=True) if label != sg.reference
+        ]
+        for sg in registry.subgrids
+    }
+
+
+def _send_probes(
+    sim: RoadSimulator,
+    attempts: list[CalibrationAttempt],
+    targets: dict[str, list[str]],
+    now: float,
+    generated_until: float,
+) -> None:
+    """Ask each calibrated subgrid's peers to transmit, as the centre does over zenoh.
+
+    The round starts after what the simulator has already generated for this chunk, so
+    its frames are part of a later chunk (an AP answers a command after it arrives).
+    """
+    start = max(now + 0.05, generated_until)
+    asked: set[str] = set()
+    for attempt in attempts:
+        for ap_id in targets[attempt.subgrid_id]:
+            if ap_id not in asked:
+                asked.add(ap_id)
+                sim.probe(ap_id, start)
+
+
+@dataclass
+class MethodFigures:
+    """Error figures (m) of one method and clamp setting; NaN where nothing was resolved."""
+
+    windows: int
+    fixes: int
+    availability: float
+    mean: float
+    median: float
+    p90: float
+
+    @staticmethod
+    def of(errors: FloatArray, windows: int) -> MethodFigures:
+        resolved = errors[np.isfinite(errors)]
+        if len(resolved) == 0:
+            return MethodFigures(windows, 0, 0.0, math.nan, math.nan, math.nan)
+        return MethodFigures(
+            windows,
+            len(resolved),
+            len(resolved) / windows if windows else 0.0,
+            float(np.mean(resolved)),
+            float(np.median(resolved)),
+            float(np.percentile(resolved, 90)),
+        )
+
+
+@dataclass
+class Evaluation:
+    """The evaluation's results; :meth:`as_dict` is what ``summary.json`` holds."""
+
+    scenario: str
+    seed: int
+    observations: int
+    windows: int
+    elapsed_s: float
+    engine_obs_per_s: float
+    ranging: dict[str, dict[str, float]]
+    positioning: dict[str, dict[str, dict[str, Any]]]
+    reference: dict[str, dict[str, float]]
+    by_k: dict[str, ByGroup]
+    by_case: dict[str, ByGroup]
+    claims: dict[str, dict[str, Any]]
+    calibration: dict[str, Any]
+    rows: list[dict[str, Any]] = field(repr=False, default_factory=list)
+    lambda_series: dict[str, list[float]] = field(repr=False, default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "scenario": self.scenario,
+            "seed": self.seed,
+            "observations": self.observations,
+            "windows": self.windows,
+            "elapsed_s": self.elapsed_s,
+            "engine_obs_per_s": self.engine_obs_per_s,
+            "ranging": self.ranging,
+            "positioning": self.positioning,
+            "reference_subgrid_centre": self.reference,
+            "by_k": self.by_k,
+            "by_case": self.by_case,
+            "claims": self.claims,
+            "calibration": self.calibration,
+        }
+
+
+def _verdict(improvement: float, claim: float) -> str:
+    if not math.isfinite(improvement) or improvement <= 0:
+        return "not reproduced"
+    return "reproduced" if improvement >= claim else "partly"
+
+
+def _nanmean(values: FloatArray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(np.mean(finite)) if len(finite) else math.nan
+
+
+@dataclass
+class _Scored:
+    """One clamp setting's run scored against the truth."""
+
+    positioning: dict[str, dict[str, Any]]
+    by_k: ByGroup
+    by_case: ByGroup
+    reference: dict[str, float]
+    ranging: dict[str, dict[str, float]]
+    windows: int
+    rows: list[dict[str, Any]]
+
+
+def _figures(values: FloatArray) -> dict[str, float]:
+    return {
+        "windows": float(len(values)),
+        "fixes": float(np.isfinite(values).sum()),
+        "mean": _nanmean(values),
+    }
+
+
+def _spread(values: FloatArray) -> dict[str, float]:
+    if len(values) == 0:
+        return {"mean": math.nan, "median": math.nan, "p90": math.nan, "samples": 0.0}
+    return {
+        "mean": float(np.mean(values)),
+        "median": float(np.median(values)),
+        "p90": float(np.percentile(values, 90)),
+        "samples": float(len(values)),
+    }
+
+
+def _score(
+    run: _Run,
+    clamp: bool,
+    methods: Sequence[Method],
+    truth: dict[tuple[str, int], tuple[float, float]],
+    ap_xy: dict[str, tuple[float, float]],
+    centres: dict[str, tuple[float, float]],
+) -> _Scored:
+    errors: dict[str, dict[tuple[str, int], float]] = {m.value: {} for m in methods}
+    fixes: dict[str, dict[tuple[str, int], PositionFix]] = {m.value: {} for m in methods}
+    relative: dict[str, list[float]] = {Method.PATENT.value: [], Method.PATENT_FIXED.value: []}
+    centre_errors: list[float] = []
+    rows: list[dict[str, Any]] = []
+    for fix in run.fixes:
+        key = (fix.mac, fix.window)
+        tx, ty = truth[key]
+        resolved = fix.x is not None and fix.y is not None
+        error = math.hypot(fix.x - tx, fix.y - ty) if resolved else math.nan  # type: ignore[operator]
+        errors[fix.method][key] = error
+        fixes[fix.method][key] = fix
+        rows.append(
+            {
+                "clamp": clamp,
+                "method": fix.method,
+                "mac": fix.mac,
+                "window": fix.window,
+                "ts": fix.ts,
+                "subgrid_id": fix.subgrid_id,
+                "k": fix.k,
+                "case": fix.case,
+                "x": fix.x,
+                "y": fix.y,
+                "true_x": tx,
+                "true_y": ty,
+                "error_m": error,
+            }
+        )
+        if fix.method in relative:
+            for reading in fix.aps.values():
+                ax, ay = ap_xy[reading.ap_id]
+                d = max(math.hypot(ax - tx, ay - ty), 1e-9)
+                relative[fix.method].append(abs(reading.distance_m - d) / d)
+        if fix.method == Method.PATENT.value:
+            cx, cy = centres[fix.subgrid_id]
+            centre_errors.append(math.hypot(cx - tx, cy - ty))
+    keys = sorted(errors[methods[0].value])
+    common = [k for k in keys if all(math.isfinite(errors[m.value][k]) for m in methods)]
+    positioning: dict[str, dict[str, Any]] = {}
+    by_k: ByGroup = {}
+    by_case: ByGroup = {}
+    for method in methods:
+        errs = errors[method.value]
+        positioning[method.value] = {
+            "all_windows": MethodFigures.of(np.array([errs[k] for k in keys]), len(keys)).__dict__,
+            "common_windows": MethodFigures.of(
+                np.array([errs[k] for k in common]), len(common)
+            ).__dict__,
+        }
+        k_groups: dict[str, list[float]] = {}
+        case_groups: dict[str, list[float]] = {}
+        for key in keys:
+            fix = fixes[method.value][key]
+            k_groups.setdefault(str(fix.k), []).append(errs[key])
+            case_groups.setdefault(fix.case, []).append(errs[key])
+        by_k[method.value] = {k: _figures(np.array(v)) for k, v in sorted(k_groups.items())}
+        by_case[method.value] = {c: _figures(np.array(v)) for c, v in sorted(case_groups.items())}
+    ranging = {
+        "recalibrated": _spread(np.array(relative[Method.PATENT.value])),
+        "fixed": _spread(np.array(relative[Method.PATENT_FIXED.value])),
+    }
+    return _Scored(
+        positioning, by_k, by_case, _spread(np.array(centre_errors)), ranging, len(keys), rows
+    )
+
+
+def evaluate(
+    scenario: Scenario,
+    seed: int | None = None,
+    settings: EngineSettings | None = None,
+    methods: Sequence[Method] = METHODS,
+) -> Evaluation:
+    """Run ``scenario`` and measure ranging and positioning against the ground truth.
+
+    ``methods`` must include ``patent`` and ``patent_fixed`` (the ranging comparison) and
+    ``three_point`` (the positioning claim).
+    """
+    settings = settings or EngineSettings()
+    started = time.perf_counter()
+    sim, runs, fed = simulate(scenario, seed, settings, methods)
+    elapsed = time.perf_counter() - started
+    ap_xy = {ap.ap_id: ap.position for ap in sim.road.aps}
+    centres = {
+        sg.subgrid_id: (
+            sum(ap_xy[a][0] for a in sg.ap_ids) / 4.0,
+            sum(ap_xy[a][1] for a in sg.ap_ids) / 4.0,
+        )
+        for sg in sim.road.subgrids
+    }
+    truth: dict[tuple[str, int], tuple[float, float]] = {}
+    by_mac: dict[str, dict[int, float]] = {}
+    for fix in runs[True].fixes + runs[False].fixes:
+        by_mac.setdefault(fix.mac, {})[fix.window] = fix.ts
+    for mac, windows in by_mac.items():
+        xy = sim.truth.positions(mac, np.array(list(windows.values())))
+        for window, (x, y) in zip(windows, xy.tolist(), strict=True):
+            truth[(mac, window)] = (x, y)
+    scored = {clamp: _score(runs[clamp], clamp, methods, truth, ap_xy, centres) for clamp in runs}
+    tags = {True: "clamped", False: "unclamped"}
+    positioning = {tags[c]: s.positioning for c, s in scored.items()}
+    calibration, lambda_series = _calibration_summary(sim, runs[True].calibrations)
+    return Evaluation(
+        scenario=scenario.name,
+        seed=sim.seed,
+        observations=fed,
+        windows=scored[True].windows,
+        elapsed_s=elapsed,
+        engine_obs_per_s=fed * len(runs) / elapsed if elapsed > 0 else math.nan,
+        ranging=scored[True].ranging,
+        positioning=positioning,
+        reference={tags[c]: s.reference for c, s in scored.items()},
+        by_k={tags[c]: s.by_k for c, s in scored.items()},
+        by_case={tags[c]: s.by_case for c, s in scored.items()},
+        claims=_claims(scored[True].ranging, positioning),
+        calibration=calibration,
+        rows=[row for s in scored.values() for row in s.rows],
+        lambda_series=lambda_series,
+    )
+
+
+def _claims(
+    ranging: dict[str, dict[str, float]], positioning: dict[str, dict[str, dict[str, Any]]]
+) -> dict[str, dict[str, Any]]:
+    recal = ranging["recalibrated"]["mean"]
+    fixed = ranging["fixed"]["mean"]
+    ranging_gain = 1.0 - recal / fixed if fixed > 0 else math.nan
+    clamped = positioning["clamped"]
+    patent = clamped[Method.PATENT.value]["common_windows"]["mean"]
+    three = clamped[Method.THREE_POINT.value]["common_windows"]["mean"]
+    patent_all = clamped[Method.PATENT.value]["all_windows"]["mean"]
+    three_all = clamped[Method.THREE_POINT.value]["all_windows"]["mean"]
+    positioning_gain = 1.0 - patent / three if three > 0 else math.nan
+    return {
+        "ranging_recalibration": {
+            "claim": CLAIM_RANGING,
+            "measured": ranging_gain,
+            "verdict": _verdict(ranging_gain, CLAIM_RANGING),
+            "basis": "mean relative ranging error, recalibrated λ against λ0, same windows",
+        },
+        "positioning_vs_three_point": {
+            "claim": CLAIM_POSITIONING,
+            "measured": positioning_gain,
+            "measured_all_windows": 1.0 - patent_all / three_all if three_all > 0 else math.nan,
+            "verdict": _verdict(positioning_gain, CLAIM_POSITIONING),
+            "basis": "mean error, clamped, windows where every method has a fix",
+        },
+    }
+
+
+def _calibration_summary(
+    sim: RoadSimulator, attempts: list[CalibrationAttempt]
+) -> tuple[dict[str, Any], dict[str, list[float]]]:
+    accepted = [a for a in attempts if a.result.accepted]
+    current: dict[str, float] = {sg.subgrid_id: sim.road.lambda0 for sg in sim.road.subgrids}
+    times: list[float] = []
+    mean_lambda: list[float] = []
+    true_exponent: list[float] = []
+    for at in sorted({a.at for a in attempts}):
+        for a in (a for a in attempts if a.at == at and a.result.accepted):
+            assert a.result.lam is not None
+            current[a.subgrid_id] = a.result.lam
+        times.append(at)
+        mean_lambda.append(float(np.mean(list(current.values()))))
+        true_exponent.append(float(sim.truth.exponent(at)))
+    gaps = [abs(m - e) for m, e in zip(mean_lambda, true_exponent, strict=True)]
+    summary = {
+        "attempts": len(attempts),
+        "accepted": len(accepted),
+        "rejected": len(attempts) - len(accepted),
+        "mean_abs_lambda_minus_true_exponent": float(np.mean(gaps)) if gaps else math.nan,
+        "lambda0": sim.road.lambda0,
+    }
+    series = {"t": times, "mean_lambda": mean_lambda, "true_exponent": true_exponent}
+    return summary, series
+
+
+def format_report(result: Evaluation) -> str:
+    """The evaluation as a plain-text table (what ``evaluate`` prints)."""
+    lines = [
+        f"scenario {result.scenario}, seed {result.seed}: {result.observations:,} observations, "
+        f"{result.windows:,} windows, {result.elapsed_s:.1f} s "
+        f"({result.engine_obs_per_s:,.0f} engine observations/s)",
+        "",
+        "Ranging, relative error |d̂ − d|/d per (window, AP):",
+        f"  recalibrated λ  mean {result.ranging['recalibrated']['mean']:.3f}  "
+        f"median {result.ranging['recalibrated']['median']:.3f}",
+        f"  fixed λ0        mean {result.ranging['fixed']['mean']:.3f}  "
+        f"median {result.ranging['fixed']['median']:.3f}",
+        "",
+    ]
+    header = (
+        f"  {'method':<22}{'avail':>7}{'mean':>8}{'median':>8}{'p90':>8}"
+        f"   common:{'mean':>7}{'median':>8}{'p90':>8}"
+    )
+    for tag, methods in result.positioning.items():
+        lines += [f"Positioning error (m), {tag} (common windows: every method has a fix):", header]
+        for method, figures in methods.items():
+            a, c = figures["all_windows"], figures["common_windows"]
+            lines.append(
+                f"  {method:<22}{a['availability']:>7.1%}{a['mean']:>8.2f}{a['median']:>8.2f}"
+                f"{a['p90']:>8.2f}          {c['mean']:>7.2f}{c['median']:>8.2f}{c['p90']:>8.2f}"
+            )
+        ref = result.reference[tag]
+        lines.append(
+            f"  {'subgrid centre (ref.)':<22}{'':>7}{ref['mean']:>8.2f}{ref['median']:>8.2f}"
+            f"{ref['p90']:>8.2f}"
+        )
+        lines.append("")
+    lines.append("Patent method by case (clamped): windows, fixes, mean error (m)")
+    for case, g in result.by_case["clamped"][Method.PATENT.value].items():
+        lines.append(f"  {case:<20}{g['windows']:>8.0f}{g['fixes']:>8.0f}{g['mean']:>8.2f}")
+    lines.append("")
+    lines.append("Claims:")
+    for name, claim in result.claims.items():
+        lines.append(
+            f"  {name}: claimed {claim['claim']:.0%}, measured {claim['measured']:.1%} "
+            f"→ {claim['verdict']}  ({claim['basis']})"
+        )
+    cal = result.calibration
+    lines.append(
+        f"Calibration: {cal['attempts']} attempts, {cal['accepted']} accepted; mean |λ − true "
+        f"exponent| {cal['mean_abs_lambda_minus_true_exponent']:.3f}"
+    )
+    return "\n".join(lines)
+
+
+def write_outputs(result: Evaluation, out: Path) -> list[Path]:
+    """Write summary.json, windows.csv, calibrations.csv and the plots into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    summary = out / "summary.json"
+    summary.write_text(json.dumps(_json_safe(result.as_dict()), indent=2, sort_keys=True) + "\n")
+    written.append(summary)
+    windows = out / "windows.csv"
+    with windows.open("w", newline="") as handle:
+        fields = [
+            "clamp",
+            "method",
+            "mac",
+            "window",
+            "ts",
+            "subgrid_id",
+            "k",
+            "case",
+            "x",
+            "y",
+            "true_x",
+            "true_y",
+            "error_m",
+        ]
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(result.rows)
+    written.append(windows)
+    calibrations = out / "calibrations.csv"
+    with calibrations.open("w", newline="") as handle:
+        writer_c = csv.writer(handle)
+        writer_c.writerow(["t", "mean_lambda", "true_exponent"])
+        series = result.lambda_series
+        writer_c.writerows(
+            zip(series["t"], series["mean_lambda"], series["true_exponent"], strict=True)
+        )
+    written.append(calibrations)
+    written += _plots(result, out)
+    return written
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def _plots(result: Evaluation, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for clamp, style in ((True, "-"), (False, ":")):
+        for n, method in enumerate(dict.fromkeys(r["method"] for r in result.rows)):
+            errs = np.sort(
+                [
+                    r["error_m"]
+                    for r in result.rows
+                    if r["clamp"] == clamp and r["method"] == method and math.isfinite(r["error_m"])
+                ]
+            )
+            if len(errs) == 0:
+                continue
+            label = f"{method} ({'clamped' if clamp else 'unclamped'})"
+            ax.plot(
+                errs, np.arange(1, len(errs) + 1) / len(errs), style, color=f"C{n}", label=label
+            )
+    ax.set_xlabel("position error (m)")
+    ax.set_ylabel("share of fixes")
+    ax.set_xlim(0, 20)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(f"Error CDF, scenario {result.scenario}")
+    path = out / "error_cdf.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    paths.append(path)
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    series = result.lambda_series
+    t0 = series["t"][0] if series["t"] else 0.0
+    minutes = [(t - t0) / 60 for t in series["t"]]
+    ax.plot(minutes, series["true_exponent"], label="true exponent", color="k")
+    ax.plot(minutes, series["mean_lambda"], label="calibrated λ (mean over subgrids)", color="C0")
+    ax.axhline(result.calibration["lambda0"], color="C3", ls="--", label="λ0 (fixed model)")
+    ax.set_xlabel("simulated time (min)")
+    ax.set_ylabel("path-loss exponent")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(f"λ over time, scenario {result.scenario}")
+    path = out / "lambda.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    paths.append(path)
+
+    fig, (ax_k, ax_c) = plt.subplots(1, 2, figsize=(11, 4))
+    methods = list(result.by_k["clamped"])
+    width = 0.8 / len(methods)
+    for n, method in enumerate(methods):
+        ks = result.by_k["clamped"][method]
+        xs = [int(k) for k in ks]
+        ax_k.bar([x + n * width for x in xs], [ks[k]["mean"] for k in ks], width, label=method)
+    ax_k.set_xlabel("k (APs heard in the chosen subgrid)")
+    ax_k.set_ylabel("mean error (m)")
+    ax_k.legend(fontsize=7)
+    cases = result.by_case["clamped"][Method.PATENT.value]
+    ax_c.bar(range(len(cases)), [c["mean"] for c in cases.values()], color="C0")
+    ax_c.set_xticks(range(len(cases)), list(cases), rotation=45, ha="right", fontsize=7)
+    ax_c.set_ylabel("mean error (m), patent")
+    fig.suptitle(f"Error by k and by case, scenario {result.scenario} (clamped)")
+    path = out / "error_by_k_case.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    paths.append(path)
+    return paths
+
+
+def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    parser = parser or argparse.ArgumentParser(prog="rssi-centre evaluate")
+    parser.description = "Run a simulated scenario through the engine and measure its accuracy."
+    parser.add_argument(
+        "--scenario",
+        default="default",
+        help="shipped name (default, clean, harsh, noiseless) or a .toml file",
+    )
+    parser.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output directory (default ./evaluation-out/SCENARIO)",
+    )
+    return parser
+
+
+def run_cli(argv: Sequence[str] | None = None) -> int:
+    """``rssi-centre evaluate``: print the table and write the outputs; 2 on a bad scenario."""
+    import sys
+
+    args = build_parser().parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        sys.stderr.write(f"rssi-centre evaluate: {exc}\n")
+        return 2
+    result = evaluate(scenario, args.seed)
+    out = args.out or Path("evaluation-out") / scenario.name
+    written = write_outputs(result, out)
+    sys.stdout.write(
+        format_report(result) + "\n\nwrote " + ", ".join(str(p) for p in written) + "\n"
+    )
+    return 0
