@@ -1,0 +1,770 @@
+"""Scenarios of the road simulator: a road, its radio channel, its traffic and its probe rates.
+
+A scenario is a TOML file (format in ``docs/scenarios.md``) validated into the strict,
+frozen pydantic model :class:`Scenario`: unknown fields, wrong types (``"5"`` for a number,
+``10.0`` for a count) and out-of-range values are rejected, and :func:`load_scenario`
+raises :class:`ScenarioError` whose message names every bad field by its dotted path, e.g.
+``channel.sigma_db: Input should be greater than or equal to 0 (got -1.0)``.
+
+Shipped scenarios (``ap_agent/scenarios/*.toml``): ``default``, ``clean``, ``harsh`` and
+``noiseless``. They set every field explicitly, so no verdict hides in a default. A
+scenario also carries what the centre is told (:class:`CentreConfig`: A and λ0), but no
+window settings: those belong to the engine.
+
+Imports pydantic and the standard library only (no numpy), so an AP box or a settings
+loader can read scenarios cheaply.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
+
+from ap_agent.wire import AP_ID_PATTERN, RSSI_MAX_DBM, RSSI_MIN_DBM
+
+FORMAT_VERSION: Literal[1] = 1
+
+MIN_MEAN_INTERVAL_S = 1.0
+"""Smallest non-zero mean interval between a vehicle's stops, speed or lane changes (s)."""
+
+_TAGGED_UNIONS: dict[tuple[str, ...], frozenset[str]] = {
+    ("channel", "exponent"): frozenset({"constant", "sinusoid", "step"}),
+}
+"""Fields that are discriminated unions: pydantic puts the tag into an error's location
+(``channel.exponent.sinusoid.lo``), which is not a path a user can find in the file."""
+
+
+class _Section(BaseModel):
+    # Strict: TOML already gives typed values, so "5" is not a number and 10.0 is not a
+    # count; an unknown key is a typo, never something to ignore silently.
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+def _at_least(info: ValidationInfo, other: str, value: float, unit: str) -> float:
+    """``value`` if it is not below the already-validated field ``other``, else ValueError."""
+    lower = info.data.get(other)
+    if lower is not None and value < lower:
+        shown = f"{lower!r} {unit}" if unit else repr(lower)
+        raise ValueError(f"must be at least {other} ({shown}), got {value!r}")
+    return value
+
+
+class RunConfig(_Section):
+    """The simulated run: seed, clock and length."""
+
+    seed: Annotated[
+        int,
+        Field(ge=0, description="Seed of every random draw of the run (non-negative integer)."),
+    ] = 0
+    start_time: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            le=4.0e9,
+            allow_inf_nan=False,
+            description="Run start: the simulated clock at t = 0, seconds since the epoch.",
+        ),
+    ] = 1_765_540_000.0
+    duration_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            le=3.0e7,
+            allow_inf_nan=False,
+            description="Length of the run (s); the simulator keeps going past it on demand.",
+        ),
+    ] = 1800.0
+
+
+class RoadConfig(_Section):
+    """A straight road: two parallel AP lines at equal spacing, lanes between them."""
+
+    road_id: Annotated[
+        str, Field(pattern=AP_ID_PATTERN, description="Id of the road in the centre.")
+    ] = "sim-road"
+    id_prefix: Annotated[
+        str,
+        Field(
+            pattern=r"^([A-Za-z0-9][A-Za-z0-9_.-]{0,31})?$",
+            description="Prefix of every AP and subgrid id (e.g. 'r1-' gives 'r1-L-0003').",
+        ),
+    ] = ""
+    subgrids: Annotated[
+        int, Field(ge=1, le=1000, description="Number of subgrids N; each line has N + 1 APs.")
+    ] = 10
+    spacing_m: Annotated[
+        float,
+        Field(gt=0.0, le=1000.0, allow_inf_nan=False, description="AP spacing along a line (m)."),
+    ] = 20.0
+    width_m: Annotated[
+        float,
+        Field(
+            gt=0.0, le=200.0, allow_inf_nan=False, description="Distance between the AP lines (m)."
+        ),
+    ] = 12.0
+    origin_x_m: Annotated[
+        float,
+        Field(
+            ge=-1.0e6,
+            le=1.0e6,
+            allow_inf_nan=False,
+            description="Site x of the first AP of the L line, L-0000 (m).",
+        ),
+    ] = 0.0
+    origin_y_m: Annotated[
+        float,
+        Field(
+            ge=-1.0e6,
+            le=1.0e6,
+            allow_inf_nan=False,
+            description="Site y of L-0000 (m).",
+        ),
+    ] = 0.0
+    heading_deg: Annotated[
+        float,
+        Field(
+            ge=-360.0,
+            le=360.0,
+            allow_inf_nan=False,
+            description="Travel direction, counter-clockwise from site +x (degrees).",
+        ),
+    ] = 0.0
+    lanes: Annotated[int, Field(ge=1, le=8, description="Number of lanes.")] = 2
+    lane_width_m: Annotated[
+        float, Field(gt=0.0, le=10.0, allow_inf_nan=False, description="Width of a lane (m).")
+    ] = 3.5
+    ap_jitter_m: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            allow_inf_nan=False,
+            description=(
+                "Each AP stands up to this far (m, per axis, uniform) from its nominal grid "
+                "point; the road description gives the true positions. At most a quarter of "
+                "the smaller of spacing and width, so every subgrid stays convex."
+            ),
+        ),
+    ] = 0.0
+
+    @field_validator("lane_width_m")
+    @classmethod
+    def _lanes_fit(cls, value: float, info: ValidationInfo) -> float:
+        lanes, width = info.data.get("lanes"), info.data.get("width_m")
+        if lanes is not None and width is not None and lanes * value > width:
+            raise ValueError(
+                f"{lanes} lanes of {value!r} m do not fit between AP lines {width!r} m apart"
+            )
+        return value
+
+    @field_validator("ap_jitter_m")
+    @classmethod
+    def _jitter_small(cls, value: float, info: ValidationInfo) -> float:
+        spacing, width = info.data.get("spacing_m"), info.data.get("width_m")
+        if spacing is not None and width is not None and value > 0.25 * min(spacing, width):
+            raise ValueError(
+                f"must be at most a quarter of min(spacing_m, width_m) = "
+                f"{0.25 * min(spacing, width)!r} m, got {value!r}"
+            )
+        return value
+
+
+_Exponent = Annotated[
+    float, Field(gt=0.0, le=10.0, allow_inf_nan=False, description="Path-loss exponent.")
+]
+
+
+class ConstantExponent(_Section):
+    """n(t) = value."""
+
+    profile: Annotated[Literal["constant"], Field(description="Profile name.")]
+    value: Annotated[_Exponent, Field(description="The exponent (dimensionless).")]
+
+
+class SinusoidExponent(_Section):
+    """n(t) = (lo + hi)/2 + (hi − lo)/2 · sin(2π·t/period_s + phase), t from the run start."""
+
+    profile: Annotated[Literal["sinusoid"], Field(description="Profile name.")]
+    lo: Annotated[_Exponent, Field(description="Smallest exponent (dimensionless).")]
+    hi: Annotated[_Exponent, Field(description="Largest exponent (dimensionless), >= lo.")]
+    period_s: Annotated[
+        float,
+        Field(gt=0.0, allow_inf_nan=False, description="Period of the sinusoid (s)."),
+    ]
+    phase_deg: Annotated[
+        float,
+        Field(
+            ge=-360.0,
+            le=360.0,
+            allow_inf_nan=False,
+            description="Phase at the run start (degrees); 0 starts at the midpoint, rising.",
+        ),
+    ] = 0.0
+
+    @field_validator("hi")
+    @classmethod
+    def _hi(cls, value: float, info: ValidationInfo) -> float:
+        return _at_least(info, "lo", value, unit="")
+
+
+class StepExponent(_Section):
+    """n(t) = before for t < at_s, after from then on, t from the run start."""
+
+    profile: Annotated[Literal["step"], Field(description="Profile name.")]
+    before: Annotated[_Exponent, Field(description="Exponent before the step (dimensionless).")]
+    after: Annotated[_Exponent, Field(description="Exponent from the step on (dimensionless).")]
+    at_s: Annotated[
+        float,
+        Field(ge=0.0, allow_inf_nan=False, description="Time of the step after the run start (s)."),
+    ]
+
+
+ExponentProfile = Annotated[
+    ConstantExponent | SinusoidExponent | StepExponent, Field(discriminator="profile")
+]
+
+
+class ReceptionConfig(_Section):
+    """Probability that an AP hears a frame sent from distance d (m).
+
+    ``p(d) = p_max / (1 + exp((d − d50_m) / width_m))`` for ``d <= max_range_m`` and 0
+    beyond; ``width_m = 0`` makes it a hard edge: ``p_max`` up to ``d50_m``, 0 after.
+    Frames whose RSSI falls below ``channel.sensitivity_dbm`` are lost as well.
+    """
+
+    p_max: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            le=1.0,
+            allow_inf_nan=False,
+            description="Reception probability close to the AP (collisions, channel hops).",
+        ),
+    ] = 1.0
+    d50_m: Annotated[
+        float,
+        Field(gt=0.0, allow_inf_nan=False, description="Distance of half of p_max (m)."),
+    ] = 40.0
+    width_m: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            allow_inf_nan=False,
+            description="Logistic scale of the fall-off (m); 0 gives a hard edge at d50_m.",
+        ),
+    ] = 5.0
+    max_range_m: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            le=10_000.0,
+            allow_inf_nan=False,
+            description="Beyond this distance (m) nothing is heard.",
+        ),
+    ] = 120.0
+
+
+class ChannelConfig(_Section):
+    """The true radio channel (what the centre has to estimate).
+
+    ``RSSI = A − 10·n(t)·log10(max(d, min_distance_m)) + o_rx (+ o_tx) + N(0, σ²)``, with
+    d the distance from transmitter to receiver, ``sqrt(planar² + height_m²)`` for a
+    vehicle and planar between two APs; then rounded to ``rssi_resolution_db``, lost with
+    probability ``1 − p(d)`` or when below ``sensitivity_dbm``, and clipped to 0 dBm.
+    """
+
+    a_dbm: Annotated[
+        float,
+        Field(
+            ge=RSSI_MIN_DBM,
+            le=RSSI_MAX_DBM,
+            allow_inf_nan=False,
+            description="True RSSI at 1 m, A (dBm).",
+        ),
+    ]
+    sigma_db: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            le=30.0,
+            allow_inf_nan=False,
+            description="Log-normal shadowing σ (dB): independent per frame and AP.",
+        ),
+    ]
+    exponent: Annotated[ExponentProfile, Field(description="True path-loss exponent n(t).")]
+    ap_offset_db: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            le=20.0,
+            allow_inf_nan=False,
+            description=(
+                "Constant per-AP gain offsets are drawn uniformly in ±this (dB); an AP's "
+                "offset applies to what it receives and to what it transmits."
+            ),
+        ),
+    ] = 0.0
+    min_distance_m: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            le=10.0,
+            allow_inf_nan=False,
+            description="Distances below this are taken as this in the path loss (m).",
+        ),
+    ] = 0.5
+    height_m: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            le=50.0,
+            allow_inf_nan=False,
+            description="Height of the AP antennas above the vehicles' transmitters (m).",
+        ),
+    ] = 0.0
+    rssi_resolution_db: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            le=10.0,
+            allow_inf_nan=False,
+            description="RSSI is reported in steps of this (dB); 0 reports it unrounded.",
+        ),
+    ] = 1.0
+    sensitivity_dbm: Annotated[
+        float,
+        Field(
+            ge=RSSI_MIN_DBM,
+            le=RSSI_MAX_DBM,
+            allow_inf_nan=False,
+            description="Frames received below this RSSI (dBm) are lost.",
+        ),
+    ] = -95.0
+    reception: Annotated[
+        ReceptionConfig, Field(description="Reception probability against distance.")
+    ] = ReceptionConfig()
+
+
+class CentreConfig(_Section):
+    """What the centre is told about the channel: its A and its initial exponent λ0."""
+
+    a_dbm: Annotated[
+        float,
+        Field(
+            ge=RSSI_MIN_DBM,
+            le=RSSI_MAX_DBM,
+            allow_inf_nan=False,
+            description="A at 1 m the centre uses for every subgrid (dBm).",
+        ),
+    ]
+    lambda0: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            le=10.0,
+            allow_inf_nan=False,
+            description="The centre's λ before its first calibration, and the fixed model's.",
+        ),
+    ]
+
+
+class VehiclesConfig(_Section):
+    """Traffic: how many vehicles, how fast, how often they stop and change lanes."""
+
+    count: Annotated[
+        int,
+        Field(
+            ge=0,
+            le=10_000,
+            description=(
+                "Vehicles in the system at once: each one drives the road once and is then "
+                "replaced by a new vehicle (new MAC) entering after a gap."
+            ),
+        ),
+    ] = 20
+    speed_min_kmh: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            le=200.0,
+            allow_inf_nan=False,
+            description="Slowest cruising speed (km/h).",
+        ),
+    ] = 5.0
+    speed_max_kmh: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            le=200.0,
+            allow_inf_nan=False,
+            description="Fastest cruising speed (km/h), >= speed_min_kmh.",
+        ),
+    ] = 30.0
+    accel_mps2: Annotated[
+        float,
+        Field(gt=0.0, le=10.0, allow_inf_nan=False, description="Acceleration (m/s²)."),
+    ] = 1.0
+    decel_mps2: Annotated[
+        float,
+        Field(gt=0.0, le=10.0, allow_inf_nan=False, description="Braking deceleration (m/s²)."),
+    ] = 1.5
+    speed_change_mean_interval_s: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            allow_inf_nan=False,
+            description=(
+                "Mean cruising time between changes of cruising speed (s, exponential, "
+                ">= 1); 0: never."
+            ),
+        ),
+    ] = 30.0
+    stop_mean_interval_s: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            allow_inf_nan=False,
+            description="Mean cruising time between stops (s, exponential, >= 1); 0: never stop.",
+        ),
+    ] = 60.0
+    stop_min_s: Annotated[
+        float, Field(ge=0.0, allow_inf_nan=False, description="Shortest standstill (s).")
+    ] = 3.0
+    stop_max_s: Annotated[
+        float,
+        Field(ge=0.0, allow_inf_nan=False, description="Longest standstill (s), >= stop_min_s."),
+    ] = 20.0
+    lane_change_mean_interval_s: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            allow_inf_nan=False,
+            description="Mean time between lane changes (s, exponential, >= 1); 0: never.",
+        ),
+    ] = 40.0
+    lane_change_duration_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            le=60.0,
+            allow_inf_nan=False,
+            description="Duration of one (smooth) lane change (s).",
+        ),
+    ] = 4.0
+    lateral_offset_m: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            allow_inf_nan=False,
+            description=(
+                "Each vehicle keeps a constant offset from its lane centre, uniform in "
+                "±this (m); at most half a lane width."
+            ),
+        ),
+    ] = 0.3
+    approach_m: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            le=10_000.0,
+            allow_inf_nan=False,
+            description=(
+                "Vehicles appear this far before the first AP pair and vanish this far "
+                "after the last (m)."
+            ),
+        ),
+    ] = 20.0
+    gap_min_s: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            allow_inf_nan=False,
+            description="Shortest time between a vehicle leaving and its replacement entering (s).",
+        ),
+    ] = 0.0
+    gap_max_s: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            allow_inf_nan=False,
+            description="Longest such time (s), >= gap_min_s.",
+        ),
+    ] = 20.0
+
+    @field_validator(
+        "speed_change_mean_interval_s", "stop_mean_interval_s", "lane_change_mean_interval_s"
+    )
+    @classmethod
+    def _interval(cls, value: float) -> float:
+        # Shorter mean intervals would make a vehicle stop or swerve many times a second.
+        if 0.0 < value < MIN_MEAN_INTERVAL_S:
+            raise ValueError(
+                f"must be 0 (never) or at least {MIN_MEAN_INTERVAL_S} s, got {value!r}"
+            )
+        return value
+
+    @field_validator("speed_max_kmh")
+    @classmethod
+    def _speed_max(cls, value: float, info: ValidationInfo) -> float:
+        return _at_least(info, "speed_min_kmh", value, "km/h")
+
+    @field_validator("stop_max_s")
+    @classmethod
+    def _stop_max(cls, value: float, info: ValidationInfo) -> float:
+        return _at_least(info, "stop_min_s", value, "s")
+
+    @field_validator("gap_max_s")
+    @classmethod
+    def _gap_max(cls, value: float, info: ValidationInfo) -> float:
+        return _at_least(info, "gap_min_s", value, "s")
+
+
+class ProbesConfig(_Section):
+    """Probe frames: what vehicles emit, what APs emit for calibration."""
+
+    vehicle_rate_hz: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            le=100.0,
+            allow_inf_nan=False,
+            description="Probe bursts per second of each vehicle (Hz).",
+        ),
+    ]
+    vehicle_jitter: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            le=1.0,
+            allow_inf_nan=False,
+            description=(
+                "Each burst moves from its regular slot by up to ±jitter/2 of the period "
+                "(fraction of 1/vehicle_rate_hz, uniform)."
+            ),
+        ),
+    ] = 0.2
+    vehicle_burst: Annotated[
+        int, Field(ge=1, le=16, description="Probe frames per burst (one per burst spacing).")
+    ] = 1
+    burst_spacing_s: Annotated[
+        float,
+        Field(
+            ge=0.0, le=1.0, allow_inf_nan=False, description="Time between frames of a burst (s)."
+        ),
+    ] = 0.02
+    ap_rate_hz: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            le=100.0,
+            allow_inf_nan=False,
+            description="Calibration probe frames per second each AP emits (Hz); 0: none.",
+        ),
+    ]
+    ap_jitter: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            le=1.0,
+            allow_inf_nan=False,
+            description="Like vehicle_jitter, for the APs' frames (fraction of 1/ap_rate_hz).",
+        ),
+    ] = 0.2
+    round_frames: Annotated[
+        int,
+        Field(ge=1, le=1000, description="Frames of one on-demand calibration round."),
+    ] = 10
+    round_spacing_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            le=10.0,
+            allow_inf_nan=False,
+            description="Time between the frames of a calibration round (s).",
+        ),
+    ] = 0.1
+
+    @field_validator("burst_spacing_s")
+    @classmethod
+    def _burst_fits(cls, value: float, info: ValidationInfo) -> float:
+        rate, burst = info.data.get("vehicle_rate_hz"), info.data.get("vehicle_burst")
+        if rate is not None and burst is not None and (burst - 1) * value >= 1.0 / rate:
+            raise ValueError(
+                f"a burst of {burst} frames {value!r} s apart does not fit in the "
+                f"{1.0 / rate!r} s between bursts"
+            )
+        return value
+
+
+class Scenario(_Section):
+    """A whole scenario: run, road, channel, what the centre is told, traffic, probes."""
+
+    format_version: Annotated[
+        Literal[1], Field(description="Version of the scenario format (1).")
+    ] = FORMAT_VERSION
+    name: Annotated[str, Field(max_length=100, description="Short name.")] = "custom"
+    description: Annotated[str, Field(max_length=2000, description="What it is for.")] = ""
+    run: Annotated[RunConfig, Field(description="Seed, clock and length.")] = RunConfig()
+    road: Annotated[RoadConfig, Field(description="Road and AP layout.")] = RoadConfig()
+    channel: Annotated[ChannelConfig, Field(description="The true radio channel.")]
+    centre: Annotated[CentreConfig, Field(description="What the centre is told.")]
+    vehicles: Annotated[VehiclesConfig, Field(description="Traffic.")] = VehiclesConfig()
+    probes: Annotated[ProbesConfig, Field(description="Probe frame rates.")]
+
+    @field_validator("vehicles")
+    @classmethod
+    def _offset_in_lane(cls, value: VehiclesConfig, info: ValidationInfo) -> VehiclesConfig:
+        road = info.data.get("road")
+        if road is not None and value.lateral_offset_m > 0.5 * road.lane_width_m:
+            # The message carries the field's own path: pydantic locates it at "vehicles".
+            raise ValueError(
+                f"lateral_offset_m: must be at most half of road.lane_width_m "
+                f"({0.5 * road.lane_width_m!r} m), got {value.lateral_offset_m!r}"
+            )
+        return value
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used: every problem, each led by its dotted field path.
+
+    ``problems`` holds one ``"path: reason"`` string per problem (``path`` is empty for a
+    file-level problem such as a missing file or bad TOML); ``source`` names the file or
+    shipped scenario.
+    """
+
+    def __init__(self, source: str, problems: list[str]) -> None:
+        super().__init__(f"invalid scenario {source}: " + "; ".join(problems))
+        self.source = source
+        self.problems = tuple(problems)
+
+
+def _error_path(loc: tuple[int | str, ...]) -> str:
+    parts = [str(p) for p in loc]
+    for prefix, tags in _TAGGED_UNIONS.items():
+        n = len(prefix)
+        if tuple(parts[:n]) == prefix and len(parts) > n and parts[n] in tags:
+            del parts[n]
+    return ".".join(parts)
+
+
+def _problems(exc: ValidationError) -> list[str]:
+    problems = []
+    for error in exc.errors():
+        path = _error_path(error["loc"])
+        message = error["msg"].removeprefix("Value error, ")
+        value = error.get("input")
+        if error["type"] not in ("missing", "extra_forbidden", "value_error") and not isinstance(
+            value, dict
+        ):
+            message = f"{message} (got {value!r:.60})"
+        if error["type"] == "value_error" and message.split(":", 1)[0].isidentifier():
+            # A cross-section check names its field inside the message (see
+            # Scenario._offset_in_lane): join it to the path pydantic gave.
+            field, _, message = message.partition(": ")
+            path = f"{path}.{field}" if path else field
+        problems.append(f"{path}: {message}" if path else message)
+    return problems
+
+
+def scenario_from_mapping(data: Mapping[str, Any], source: str = "<mapping>") -> Scenario:
+    """Validate a parsed scenario (nested dicts, as from TOML) into a :class:`Scenario`.
+
+    Raises :class:`ScenarioError` naming every bad field.
+    """
+    try:
+        return Scenario.model_validate(dict(data))
+    except ValidationError as exc:
+        raise ScenarioError(source, _problems(exc)) from None
+
+
+def parse_scenario(text: str, source: str = "<string>") -> Scenario:
+    """Parse and validate the TOML text of a scenario. Raises :class:`ScenarioError`."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(source, [f"not valid TOML: {exc}"]) from None
+    return scenario_from_mapping(data, source)
+
+
+def shipped_scenarios() -> tuple[str, ...]:
+    """Names of the scenarios shipped in ``ap_agent/scenarios``, sorted."""
+    folder = resources.files("ap_agent") / "scenarios"
+    return tuple(
+        sorted(
+            entry.name.removesuffix(".toml")
+            for entry in folder.iterdir()
+            if entry.name.endswith(".toml")
+        )
+    )
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """A shipped scenario by name (``default``, ``clean``, ``harsh``, ``noiseless``) or a file.
+
+    A value that is not a shipped name is taken as the path of a ``.toml`` file. A file
+    without ``name`` gets its stem as name. Raises :class:`ScenarioError` (a ``ValueError``)
+    for a missing or unreadable file, bad TOML, or invalid fields, naming each field by
+    its dotted path.
+    """
+    if name_or_path in shipped_scenarios():
+        source = f"shipped scenario {name_or_path!r}"
+        resource = resources.files("ap_agent") / "scenarios" / f"{name_or_path}.toml"
+        text = resource.read_text(encoding="utf-8")
+        stem = name_or_path
+    else:
+        path = Path(name_or_path)
+        source = str(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ScenarioError(
+                source,
+                [f"no such file, and not a shipped scenario ({', '.join(shipped_scenarios())})"],
+            ) from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(source, [f"cannot read the file: {exc}"]) from None
+        stem = path.stem
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(source, [f"not valid TOML: {exc}"]) from None
+    data.setdefault("name", stem)
+    return scenario_from_mapping(data, source)
+
+
+def override(scenario: Scenario, changes: Mapping[str, Any]) -> Scenario:
+    """A copy of ``scenario`` with dotted-path fields replaced, validated again.
+
+    ``override(s, {"channel.sigma_db": 2.0, "run.seed": 7})``. A whole section or the
+    exponent profile can be replaced with a dict. Raises :class:`ScenarioError` naming the
+    field for an unknown path or an invalid value.
+    """
+    data = scenario.model_dump()
+    for dotted, value in changes.items():
+        node: dict[str, Any] = data
+        parts = dotted.split(".")
+        for part in parts[:-1]:
+            child = node.get(part)
+            if not isinstance(child, dict):
+                raise ScenarioError(f"override of {scenario.name!r}", [f"{dotted}: no such field"])
+            node = child
+        node[parts[-1]] = value
+    return scenario_from_mapping(data, f"override of {scenario.name!r}")
+
+
+def exponent_at(profile: ConstantExponent | SinusoidExponent | StepExponent, t_s: float) -> float:
+    """The profile's exponent ``t_s`` seconds after the run start (dimensionless)."""
+    if isinstance(profile, ConstantExponent):
+        return profile.value
+    if isinstance(profile, SinusoidExponent):
+        mid = 0.5 * (profile.lo + profile.hi)
+        amp = 0.5 * (profile.hi - profile.lo)
+        return mid + amp * math.sin(
+            2.0 * math.pi * t_s / profile.period_s + math.radians(profile.phase_deg)
+        )
+    return profile.before if t_s < profile.at_s else profile.after
