@@ -227,7 +227,7 @@ def dissect(data: bytes) -> Dissected | str:
     """
     size = len(data)
     if size < 8:
-        return MALFORMED if size else NO_RADIOTAP
+        return MALFORMED
     version, it_len, word = _HEADER.unpack_from(data)
     if version != 0:
         return NO_RADIOTAP

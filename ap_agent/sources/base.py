@@ -100,8 +100,12 @@ class ProbeResult:
 
 
 class ProbeHandler(Protocol):
-    """Makes the radio transmit probe requests. Called on the agent's probe thread,
-    one request at a time, never on a zenoh thread; may block for a few seconds."""
+    """Makes the radio transmit probe requests.
+
+    Called on the agent's probe thread, one request at a time, never on a zenoh thread,
+    while the source's ``run`` goes on on the main thread (a source that answers probes
+    itself must be ready for that; the sink is thread-safe). May block a few seconds.
+    """
 
     def __call__(self, request: ProbeRequest) -> ProbeResult: ...
 

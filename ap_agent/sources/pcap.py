@@ -62,14 +62,13 @@ class CaptureReader:
 
     Frames it cannot deliver are reported to ``on_skip`` with a cause: :data:`MALFORMED`
     for a damaged block and for a file that ends mid-record or has a corrupt length
-    (reading stops there; ``problem`` says why), :data:`NO_TIMESTAMP` for pcapng Simple
-    Packet Blocks.
+    (reading stops there, with a warning saying why), :data:`NO_TIMESTAMP` for pcapng
+    Simple Packet Blocks.
     """
 
     def __init__(self, path: Path, on_skip: Callable[[str], None] = lambda _cause: None) -> None:
         """Open ``path`` and check its header; :class:`SourceError` if it is no capture."""
         self.path = path
-        self.problem: str | None = None
         self._on_skip = on_skip
         try:
             self._file: IO[bytes] = path.open("rb")
@@ -110,7 +109,6 @@ class CaptureReader:
         return self._pcapng_records()
 
     def _stop(self, problem: str) -> None:
-        self.problem = problem
         self._on_skip(MALFORMED)
         log.warning("%s: %s; stopped reading there", self.path, problem)
 
@@ -283,12 +281,12 @@ class PcapSource:
                 delay = start + (ts - first_ts) / speed - time.monotonic()
                 if delay > 0.001 and stop.wait(delay):
                     return
-            else:
-                countdown -= 1
-                if not countdown:
-                    countdown = self._STOP_CHECK_EVERY
-                    if stop.is_set():
-                        return
+            countdown -= 1
+            if not countdown:
+                # A replay that never needs to sleep (flat out, or behind) looks here.
+                countdown = self._STOP_CHECK_EVERY
+                if stop.is_set():
+                    return
             result = classify(linktype, data, selection)
             if isinstance(result, str):
                 skip(result)

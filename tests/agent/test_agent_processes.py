@@ -171,10 +171,14 @@ def test_sigterm_stops_the_agent_cleanly_with_counters(tmp_path: Path) -> None:
     port = free_port()
     key = liveliness_key(AP_ID)
     with collector(f"tcp/127.0.0.1:{port}") as centre:
-        agent = AgentProcess(agent_args(BIG, port, "--speed", "1"), tmp_path / "agent.log")
+        agent = AgentProcess(
+            agent_args(BIG, port, "--speed", "1", "--stats-interval", "0.2"),
+            tmp_path / "agent.log",
+        )
         try:
             assert wait_until(lambda: (key, "PUT") in centre.alive_events(), 15), agent.log()
             assert wait_until(lambda: len(centre.seqs()) >= 1, 10), agent.log()
+            assert wait_until(lambda: "counters so far" in agent.log(), 5)
             agent.terminate()
             assert agent.wait(15) == 0, agent.log()
         finally:

@@ -200,6 +200,29 @@ def test_replayed_capture_arrives_in_seq_order_exactly_once(
         assert publisher.counts()["published.observations"] == len(want)
 
 
+def test_a_peer_agent_that_connects_delivers_too(port: int, running: list[Publisher]) -> None:
+    with collector(f"tcp/127.0.0.1:{port}") as centre:
+        publisher = start(running, agent_settings(port, mode="peer", max_batch=10))
+        assert publisher.wait_connected(5)
+        feed(publisher, 30)
+        publisher.close()
+        assert wait_until(lambda: centre.seqs() == [0, 1, 2], 5)
+
+
+def test_endpoints_can_come_from_a_zenoh_config_file(
+    port: int, running: list[Publisher], tmp_path: Path
+) -> None:
+    config = tmp_path / "zenoh.json5"
+    config.write_text(
+        f"{{ connect: {{ endpoints: ['tcp/127.0.0.1:{port}'] }}, listen: {{ endpoints: [] }} }}"
+    )
+    settings = agent_settings(port, connect=[], zenoh_config=config, max_batch=10)
+    with collector(f"tcp/127.0.0.1:{port}") as centre:
+        publisher = start(running, settings)
+        feed(publisher, 20)
+        assert wait_until(lambda: centre.seqs() == [0, 1], 5)
+
+
 def test_liveliness_while_running_only(port: int, running: list[Publisher]) -> None:
     key = liveliness_key("T-7")
     with collector(f"tcp/127.0.0.1:{port}") as centre:
