@@ -45,6 +45,7 @@ from ap_agent.wire import (
     ObservationBatch,
     encode_batch,
     liveliness_key,
+    normalise_mac,
     obs_key,
     probe_key,
 )
@@ -57,7 +58,9 @@ RSSI_NOT_FINITE: Final = "rssi_not_finite"
 TS_NOT_FINITE: Final = "ts_not_finite"
 BAD_MAC: Final = "bad_mac"
 
-_MAC_RE: Final = re.compile(r"[0-9a-f]{2}(?::[0-9a-f]{2}){5}")
+_CANONICAL_MAC: Final = re.compile(r"[0-9a-f]{2}(?::[0-9a-f]{2}){5}")
+"""The form sources normally give (the parser's); anything else goes through the wire's
+``normalise_mac``."""
 
 Heard = tuple[str, float, float]
 """One accepted observation: ``(mac, rssi dBm, ts seconds since the epoch)``."""
@@ -108,9 +111,12 @@ class Batcher:
         if not math.isfinite(ts):
             self.skip(TS_NOT_FINITE)
             return
-        if _MAC_RE.fullmatch(mac) is None:
-            self.skip(BAD_MAC)
-            return
+        if _CANONICAL_MAC.fullmatch(mac) is None:
+            try:
+                mac = normalise_mac(mac)
+            except ValueError:
+                self.skip(BAD_MAC)
+                return
         with self._lock:
             self._current.append((mac, float(rssi_dbm), float(ts)))
             self._counts["observations"] += 1

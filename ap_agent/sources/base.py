@@ -54,8 +54,9 @@ class FrameSink(Protocol):
     def add(self, mac: str, rssi_dbm: float, ts: float) -> None:
         """One frame heard from transmitter ``mac`` at ``rssi_dbm`` dBm, at ``ts``.
 
-        ``mac`` lower-case colon form; ``ts`` seconds since the epoch (capture time).
-        The sink range-checks ``rssi_dbm`` and ``ts`` and counts what it rejects.
+        ``mac`` in lower-case colon form (other spellings are normalised, at a cost);
+        ``ts`` seconds since the epoch (capture time). The sink checks the MAC, the
+        range of ``rssi_dbm`` and ``ts``, and counts what it rejects by cause.
         """
 
     def skip(self, cause: str) -> None:

@@ -92,8 +92,8 @@ def test_a_batch_given_back_goes_first() -> None:
         (MAC, -math.inf, 1.0, "rssi_not_finite"),
         (MAC, -50.0, math.nan, "ts_not_finite"),
         (MAC, -50.0, math.inf, "ts_not_finite"),
-        ("02:1A:2B:3C:4D:5E", -50.0, 1.0, "bad_mac"),
-        ("021a2b3c4d5e", -50.0, 1.0, "bad_mac"),
+        ("02:1a:2b:3c:4d", -50.0, 1.0, "bad_mac"),
+        ("02:1a:2b:3c:4d:zz", -50.0, 1.0, "bad_mac"),
     ],
 )
 def test_bad_observations_are_skipped_by_cause(
@@ -103,6 +103,16 @@ def test_bad_observations_are_skipped_by_cause(
     batcher.add(mac, rssi, ts)
     assert batcher.counts() == {f"skipped.{cause}": 1}
     assert not batcher.cut()
+
+
+@pytest.mark.parametrize("mac", ["02:1A:2B:3C:4D:5E", "02-1a-2b-3c-4d-5e", "021a2b3c4d5e"])
+def test_other_mac_spellings_are_normalised(mac: str) -> None:
+    batcher = Batcher(max_batch=10, buffer_batches=10)
+    batcher.add(mac, -50.0, 1.0)
+    assert batcher.cut()
+    batch = batcher.take()
+    assert batch is not None
+    assert batch.obs == [(MAC, -50.0, 1.0)]
 
 
 def test_the_range_ends_are_accepted() -> None:
