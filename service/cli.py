@@ -1,11 +1,80 @@
-"""``rssi-centre``: the control centre's command line."""
+"""``rssi-centre``: the control centre's command line.
+
+* ``rssi-centre serve [--host H] [--port P] [--database-url URL] ...``: run the centre.
+  Every setting of :class:`~service.settings.CentreSettings` is a flag; flags override
+  ``RSSI_*`` environment variables, which override the defaults.
+* ``rssi-centre db upgrade [--database-url URL]``: apply the migrations.
+* ``rssi-centre openapi [--output FILE] [--check]``: write (or check) ``openapi.yaml``.
+"""
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import difflib
+import logging
+import signal
 import sys
-from collections.abc import Sequence
+import types
+import typing
+from collections.abc import Iterable, Sequence
 from importlib.metadata import version
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from service.settings import CentreSettings
+
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
+
+def _out(message: str) -> None:
+    sys.stdout.write(message + "\n")
+
+
+def _err(message: str) -> None:
+    sys.stderr.write(message + "\n")
+
+
+def _is_bool(annotation: Any) -> bool:
+    if annotation is bool:
+        return True
+    origin = typing.get_origin(annotation)
+    if origin is typing.Union or origin is types.UnionType:
+        args = [a for a in typing.get_args(annotation) if a is not type(None)]
+        return args == [bool]
+    return False
+
+
+def add_settings_flags(parser: argparse.ArgumentParser, names: Iterable[str] | None = None) -> None:
+    """A ``--flag`` per setting (``database_url`` → ``--database-url``); unset flags are
+    absent from the parsed namespace, so the environment and defaults apply."""
+    wanted = set(names) if names is not None else None
+    group = parser.add_argument_group("settings (also RSSI_<NAME> environment variables)")
+    for name, info in CentreSettings.model_fields.items():
+        if wanted is not None and name not in wanted:
+            continue
+        flag = "--" + name.replace("_", "-")
+        help_text = (info.description or "").replace("%", "%%")
+        if _is_bool(info.annotation):
+            group.add_argument(
+                flag,
+                dest=name,
+                action=argparse.BooleanOptionalAction,
+                default=argparse.SUPPRESS,
+                help=help_text,
+            )
+        else:
+            group.add_argument(
+                flag, dest=name, metavar=name.upper(), default=argparse.SUPPRESS, help=help_text
+            )
+
+
+def settings_from_args(args: argparse.Namespace) -> CentreSettings:
+    """Settings with the flags given on the command line taking precedence."""
+    given = {k: v for k, v in vars(args).items() if k in CentreSettings.model_fields}
+    return CentreSettings(**given)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -16,8 +85,150 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--version", action="version", version=f"%(prog)s {version('rssi-road-positioning')}"
     )
-    parser.add_subparsers(dest="command", metavar="COMMAND")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    serve = commands.add_parser(
+        "serve",
+        help="run the centre (HTTP API, engine, timers)",
+        description="Run the centre until SIGTERM or Ctrl-C.",
+    )
+    add_settings_flags(serve)
+
+    db = commands.add_parser("db", help="database maintenance")
+    db_commands = db.add_subparsers(dest="db_command", metavar="DB_COMMAND")
+    db_upgrade = db_commands.add_parser(
+        "upgrade", help="apply the migrations up to the newest (or --revision)"
+    )
+    db_upgrade.add_argument("--revision", default="head", help="target revision (default head)")
+    add_settings_flags(db_upgrade, ["database_url", "database_timeout_s", "log_level"])
+
+    openapi = commands.add_parser("openapi", help="write openapi.yaml from the app (or --check it)")
+    openapi.add_argument(
+        "--output", "-o", default="openapi.yaml", help="file to write or check ('-': stdout)"
+    )
+    openapi.add_argument(
+        "--check",
+        action="store_true",
+        help="exit 1 if the file differs from the app's schema; never write it",
+    )
     return parser
+
+
+def configure_logging(level: str) -> None:
+    logging.basicConfig(level=level.upper(), format=LOG_FORMAT, stream=sys.stderr, force=True)
+    # Alembic narrates every context it opens; the centre logs the migration it applied.
+    logging.getLogger("alembic").setLevel(max(logging.WARNING, logging.getLogger().level))
+
+
+def _settings_or_exit(args: argparse.Namespace) -> CentreSettings | None:
+    try:
+        return settings_from_args(args)
+    except ValidationError as exc:
+        for error in exc.errors():
+            where = ".".join(str(p) for p in error["loc"]) or "settings"
+            message = str(error["msg"]).removeprefix("Value error, ")
+            _err(f"rssi-centre: invalid setting {where}: {message}")
+        return None
+
+
+def serve(settings: CentreSettings) -> int:
+    """Run the centre in the foreground; 0 after a clean shutdown, 1 if it failed to start."""
+    import uvicorn
+
+    from service.app import create_app
+
+    problem = settings.listen_problem()
+    if problem is not None:
+        _err(f"rssi-centre: {problem}")
+        return 2
+    configure_logging(settings.log_level)
+    log = logging.getLogger("service")
+    if settings.read_tokens and not settings.write_tokens:
+        log.warning("read tokens but no write token configured: every write will be refused")
+    config = uvicorn.Config(
+        create_app(settings),
+        host=settings.host,
+        port=settings.port,
+        log_config=None,
+        log_level=settings.log_level,
+        access_log=settings.access_log,
+        lifespan="on",
+        server_header=False,
+        timeout_graceful_shutdown=10,
+    )
+    server = uvicorn.Server(config)
+    # uvicorn shuts down gracefully on SIGTERM and Ctrl-C, then raises the signal again
+    # for its previous handler; this one notes it, so a graceful stop exits with 0.
+    stopped_by: list[int] = []
+    previous = {
+        sig: signal.signal(sig, lambda number, _frame: stopped_by.append(number))
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        server.run()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if stopped_by:
+        log.info("stopped by %s", signal.Signals(stopped_by[0]).name)
+    if not server.started:
+        log.error("the centre did not start")
+        return 1
+    return 0
+
+
+def db_upgrade(settings: CentreSettings, revision: str) -> int:
+    from service.adapters.sql.migrate import upgrade
+    from service.adapters.sql.session import Database
+
+    configure_logging(settings.log_level)
+
+    async def run() -> str | None:
+        database = Database(settings.database_url, settings.database_timeout_s)
+        try:
+            return await upgrade(database, revision)
+        finally:
+            await database.dispose()
+
+    try:
+        at = asyncio.run(run())
+    except Exception as exc:
+        _err(f"rssi-centre: database upgrade failed: {type(exc).__name__}: {exc}")
+        return 1
+    _out(f"database is at revision {at}")
+    return 0
+
+
+def openapi(output: str, check: bool) -> int:
+    from service.app import openapi_yaml
+
+    text = openapi_yaml()
+    if output == "-" and not check:
+        sys.stdout.write(text)
+        return 0
+    path = Path(output)
+    if check:
+        try:
+            current = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            _err(f"rssi-centre: {path} does not exist; run `rssi-centre openapi`")
+            return 1
+        if current == text:
+            _out(f"{path} matches the app")
+            return 0
+        diff = difflib.unified_diff(
+            current.splitlines(keepends=True),
+            text.splitlines(keepends=True),
+            str(path),
+            "app",
+            n=2,
+        )
+        sys.stderr.writelines(list(diff)[:200])
+        _err(f"rssi-centre: {path} differs from the app; run `rssi-centre openapi`")
+        return 1
+    path.write_text(text, encoding="utf-8")
+    _out(f"wrote {path}")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -26,7 +237,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
-    return 0
+    if args.command == "openapi":
+        return openapi(args.output, args.check)
+    if args.command == "db" and args.db_command is None:
+        parser.parse_args(["db", "--help"])
+    settings = _settings_or_exit(args)
+    if settings is None:
+        return 2
+    if args.command == "serve":
+        return serve(settings)
+    return db_upgrade(settings, args.revision)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,76 @@
+"""The fix as JSON (DESIGN.md, "Interfaces"): one serializer for REST, WebSocket and zenoh.
+
+``{"mac", "ts", "x", "y", "road_id", "subgrid_id", "s", "t", "k", "case", "method",
+"aps": {"A": {"ap_id", "rssi", "distance", "samples"}, ...}, "lambda", "A"}``; ``x``, ``y``,
+``s``, ``t`` are null when the window was unresolved. Units: s since the epoch, metres,
+dBm. The history stores the same fields (:func:`history_row`) and gives them back
+unchanged (:func:`history_fix`).
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from service.engine import PositionFix
+
+
+def fix_to_dict(fix: PositionFix) -> dict[str, Any]:
+    """The fix's JSON object."""
+    return {
+        "mac": fix.mac,
+        "ts": fix.ts,
+        "x": fix.x,
+        "y": fix.y,
+        "road_id": fix.road_id,
+        "subgrid_id": fix.subgrid_id,
+        "s": fix.s,
+        "t": fix.t,
+        "k": fix.k,
+        "case": fix.case,
+        "method": fix.method,
+        "aps": {
+            label: {
+                "ap_id": reading.ap_id,
+                "rssi": reading.rssi_dbm,
+                "distance": reading.distance_m,
+                "samples": reading.samples,
+            }
+            for label, reading in fix.aps.items()
+        },
+        "lambda": fix.lam,
+        "A": fix.a_dbm,
+    }
+
+
+def fix_to_json(fix: PositionFix) -> bytes:
+    """The fix as compact UTF-8 JSON (the zenoh and WebSocket payload)."""
+    return json.dumps(fix_to_dict(fix), separators=(",", ":"), allow_nan=False).encode()
+
+
+def history_row(fix: PositionFix) -> dict[str, Any]:
+    """The fix as a row of the ``fixes`` table (``repository.FIX_COLUMNS``)."""
+    data = fix_to_dict(fix)
+    data["lam"] = data.pop("lambda")
+    data["a_dbm"] = data.pop("A")
+    return data
+
+
+def history_fix(row: Any) -> dict[str, Any]:
+    """A ``fixes`` row (an ORM object with the history columns) as the fix's JSON object."""
+    return {
+        "mac": row.mac,
+        "ts": row.ts,
+        "x": row.x,
+        "y": row.y,
+        "road_id": row.road_id,
+        "subgrid_id": row.subgrid_id,
+        "s": row.s,
+        "t": row.t,
+        "k": row.k,
+        "case": row.case,
+        "method": row.method,
+        "aps": row.aps,
+        "lambda": row.lam,
+        "A": row.a_dbm,
+    }

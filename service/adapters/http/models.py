@@ -1,0 +1,432 @@
+"""REST request and response bodies (``/v1``). Input is checked here, once (STYLE.md 3).
+
+Ids of roads, APs and subgrids are one zenoh key chunk (``ap_agent.wire.AP_ID_PATTERN``);
+MACs are accepted in colon, dash or bare form and served in lower-case colon form. Units:
+metres (site frame), degrees for headings, dBm, seconds since the epoch.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+from ap_agent.wire import AP_ID_PATTERN, normalise_mac
+
+Id = Annotated[
+    str,
+    Field(
+        pattern=AP_ID_PATTERN,
+        description="1-64 characters: letters, digits, '_', '.', '-' (not first).",
+        examples=["L-0003"],
+    ),
+]
+Mac = Annotated[
+    str,
+    AfterValidator(normalise_mac),
+    Field(
+        description="MAC address, served in lower-case colon form.", examples=["0a:1b:9e:4c:00:03"]
+    ),
+]
+Coordinate = Annotated[
+    float,
+    Field(ge=-1.0e7, le=1.0e7, allow_inf_nan=False, description="Site-frame coordinate (m)."),
+]
+Heading = Annotated[
+    float,
+    Field(
+        ge=-360.0,
+        le=360.0,
+        allow_inf_nan=False,
+        description="Travel direction, degrees counter-clockwise from site +x.",
+    ),
+]
+Dbm = Annotated[
+    float,
+    Field(
+        ge=-120.0,
+        le=20.0,
+        allow_inf_nan=False,
+        description="A: RSSI at 1 m (dBm).",
+        examples=[-40.0],
+    ),
+]
+Lambda0 = Annotated[
+    float,
+    Field(
+        gt=0.0,
+        le=10.0,
+        allow_inf_nan=False,
+        description="λ0: configured path-loss exponent, used until a calibration is accepted.",
+        examples=[2.7],
+    ),
+]
+Label = Annotated[
+    Literal["A", "B", "C", "D"],
+    Field(description="Label of the calibration's reference AP."),
+]
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ErrorOut(BaseModel):
+    """Every error: what went wrong, naming the field where one is at fault."""
+
+    detail: str
+
+
+# -- roads ---------------------------------------------------------------------------------
+
+
+class RoadCreate(_In):
+    """A straight road. Road-frame ``s`` runs along the heading from the origin, ``t`` to
+    its left (m)."""
+
+    id: Id
+    name: Annotated[str, Field(max_length=200, description="Human-readable name.")] = ""
+    origin_x: Coordinate = 0.0
+    origin_y: Coordinate = 0.0
+    heading_deg: Heading = 0.0
+
+
+class RoadUpdate(_In):
+    """Fields to change; absent fields keep their value."""
+
+    name: Annotated[str, Field(max_length=200)] | None = None
+    origin_x: Coordinate | None = None
+    origin_y: Coordinate | None = None
+    heading_deg: Heading | None = None
+
+
+class RoadOut(BaseModel):
+    id: str
+    name: str
+    origin_x: float
+    origin_y: float
+    heading_deg: float
+
+
+# -- APs -----------------------------------------------------------------------------------
+
+
+class APCreate(_In):
+    """An access point at its surveyed position."""
+
+    id: Id
+    mac: Mac
+    road_id: Id
+    x: Coordinate
+    y: Coordinate
+
+
+class APUpdate(_In):
+    """Fields to change (a moved AP: new ``x``, ``y``); absent fields keep their value."""
+
+    mac: Mac | None = None
+    road_id: Id | None = None
+    x: Coordinate | None = None
+    y: Coordinate | None = None
+
+
+class APOut(BaseModel):
+    id: str
+    mac: str
+    road_id: str
+    x: float
+    y: float
+
+
+# -- subgrids ------------------------------------------------------------------------------
+
+ApIds = Annotated[
+    tuple[Id, Id, Id, Id],
+    Field(description="The subgrid's four APs in A, B, C, D order (ALGORITHM.md)."),
+]
+
+
+class SubgridCreate(_In):
+    """Four APs of one road: A, B on one line in travel order, C across from B, D from A."""
+
+    id: Id
+    road_id: Id
+    ap_ids: ApIds
+    a_dbm: Dbm
+    lambda0: Lambda0
+    reference: Label = "A"
+    order: Annotated[
+        int, Field(ge=0, le=1_000_000, description="Place along the road (tie-break).")
+    ] = 0
+
+
+class SubgridUpdate(_In):
+    """Fields to change; absent fields keep their value. A new λ0 restarts calibration
+    from it (the stored current λ is cleared)."""
+
+    road_id: Id | None = None
+    ap_ids: ApIds | None = None
+    a_dbm: Dbm | None = None
+    lambda0: Lambda0 | None = None
+    reference: Label | None = None
+    order: Annotated[int, Field(ge=0, le=1_000_000)] | None = None
+
+
+class SubgridOut(BaseModel):
+    id: str
+    road_id: str
+    ap_ids: tuple[str, str, str, str]
+    a_dbm: float
+    lambda0: float
+    reference: str
+    order: int
+    lambda_current: Annotated[
+        float | None, Field(description="Last accepted calibration (stored), if any.")
+    ]
+    lambda_updated_at: Annotated[
+        float | None, Field(description="When it was accepted (s since the epoch).")
+    ]
+    lambda_in_force: Annotated[
+        float | None,
+        Field(description="The λ this centre ranges with now; null if it does not position it."),
+    ]
+
+
+# -- layout --------------------------------------------------------------------------------
+
+
+class LayoutRequest(_In):
+    """A road's regular layout: ``count`` APs on each of two parallel lines, ``spacing_m``
+    apart, from the road's origin along its heading, and the ``count − 1`` subgrids of
+    consecutive pairs (subgrid n = line-1 APs n, n+1 as A, B; line-2 APs n+1, n as C, D).
+
+    Ids come from the templates, whose only placeholders are ``{road}``, ``{line}`` and
+    ``{n}`` (``{n:03d}``: zero-padded to 3 digits). MACs are
+    ``{mac_prefix}:LL:ii:ii`` with ``LL`` the ASCII code of the line name and ``ii:ii``
+    the index along the line; the default prefix is ``0a:hh:hh``, ``hh:hh`` the first two
+    bytes of the BLAKE2b hash of the road id.
+    """
+
+    spacing_m: Annotated[
+        float, Field(gt=0.0, le=10_000.0, allow_inf_nan=False, description="AP spacing (m).")
+    ]
+    count: Annotated[int, Field(ge=2, le=10_000, description="APs per line.")]
+    width_m: Annotated[
+        float,
+        Field(
+            ge=-1000.0,
+            le=1000.0,
+            allow_inf_nan=False,
+            description=(
+                "Distance from the first line to the second (m): positive to the left of "
+                "the heading, negative to the right; not 0."
+            ),
+        ),
+    ]
+    a_dbm: Dbm
+    lambda0: Lambda0
+    reference: Label = "A"
+    mac_prefix: Annotated[
+        str | None,
+        Field(
+            pattern=r"^[0-9A-Fa-f]{2}(:[0-9A-Fa-f]{2}){2}$",
+            description="First three octets of every AP MAC (colon form).",
+        ),
+    ] = None
+    line_names: Annotated[
+        tuple[
+            Annotated[str, Field(pattern=r"^[A-Za-z]$")],
+            Annotated[str, Field(pattern=r"^[A-Za-z]$")],
+        ],
+        Field(description="One letter per line: the A/B line first."),
+    ] = ("L", "R")
+    ap_id_template: Annotated[str, Field(max_length=100, description="Id of AP n of a line.")] = (
+        "{road}-{line}-{n:03d}"
+    )
+    subgrid_id_template: Annotated[str, Field(max_length=100, description="Id of subgrid n.")] = (
+        "{road}-S-{n:03d}"
+    )
+    replace: Annotated[
+        bool,
+        Field(
+            description=(
+                "Delete the road's APs and subgrids (and their calibrations) first; without "
+                "it a road that has any gets 409."
+            )
+        ),
+    ] = False
+
+
+class LayoutOut(BaseModel):
+    road: RoadOut
+    aps: list[APOut]
+    subgrids: list[SubgridOut]
+
+
+# -- calibrations --------------------------------------------------------------------------
+
+
+class PeerOut(BaseModel):
+    ap_id: str
+    samples: Annotated[int, Field(description="Samples the reference heard from this peer.")]
+    t_bar: Annotated[
+        float | None, Field(description="T̄: filtered RSSI (dBm) when the peer was used.")
+    ]
+    lambda_: Annotated[
+        float | None, Field(alias="lambda", description="λ of this peer when it was used.")
+    ]
+
+
+class CalibrationOut(BaseModel):
+    """One calibration attempt, accepted or not."""
+
+    id: int
+    subgrid_id: str
+    at: Annotated[float, Field(description="When (s since the epoch).")]
+    trigger: Annotated[Literal["timer", "manual"], Field(description="What started it.")]
+    accepted: bool
+    lambda_: Annotated[
+        float | None, Field(alias="lambda", description="λ computed (null: no peer qualified).")
+    ]
+    lambda_in_force: Annotated[float, Field(description="λ ranging uses after the attempt.")]
+    a_dbm: float
+    reference: str
+    reason: Annotated[str | None, Field(description="Why it was rejected.")]
+    peers: dict[str, PeerOut]
+
+
+class CalibrationList(BaseModel):
+    subgrid_id: str
+    calibrations: Annotated[list[CalibrationOut], Field(description="Newest first.")]
+
+
+# -- vehicles ------------------------------------------------------------------------------
+
+
+class APReadingOut(BaseModel):
+    ap_id: str
+    rssi: Annotated[float, Field(description="Filtered RSSI of the window (dBm).")]
+    distance: Annotated[float, Field(description="Ranged distance (m).")]
+    samples: int
+
+
+class FixOut(BaseModel):
+    """One fix (DESIGN.md); ``x``, ``y``, ``s``, ``t`` are null when unresolved."""
+
+    model_config = ConfigDict(populate_by_name=True)
+
+    mac: Annotated[str, Field(description="Vehicle MAC, or its pseudonym.")]
+    ts: Annotated[float, Field(description="Mean capture time of the window (s).")]
+    x: float | None
+    y: float | None
+    road_id: str
+    subgrid_id: str
+    s: Annotated[float | None, Field(description="Along the road from its origin (m).")]
+    t: Annotated[float | None, Field(description="Left of the road's heading (m).")]
+    k: Annotated[int, Field(description="APs of the subgrid that heard the vehicle.")]
+    case: Annotated[str, Field(description="Fusion case, e.g. k4, k3_s0, k2_opp_intersect.")]
+    method: str
+    aps: Annotated[dict[str, APReadingOut], Field(description="Readings by label A-D.")]
+    lambda_: Annotated[float, Field(alias="lambda", description="λ used.")]
+    a_dbm: Annotated[float, Field(alias="A", description="A used (dBm).")]
+
+
+class VehicleList(BaseModel):
+    since: Annotated[float, Field(description="Vehicles with a fix since then (s).")]
+    vehicles: Annotated[list[FixOut], Field(description="Latest fix of each vehicle, by MAC.")]
+
+
+class TrackOut(BaseModel):
+    mac: str
+    fixes: Annotated[list[FixOut], Field(description="Oldest first.")]
+    truncated: Annotated[
+        bool, Field(description="More fixes match: ask again from the last one's ts.")
+    ]
+
+
+# -- observations and health ---------------------------------------------------------------
+
+
+class IngestOut(BaseModel):
+    """What became of a posted batch."""
+
+    ap_id: str | None
+    accepted: Annotated[int, Field(description="Observations the engine took.")]
+    rejected: Annotated[dict[str, int], Field(description="Rejected observations by cause.")]
+    duplicate: Annotated[bool, Field(description="The batch had been received before.")]
+    errors: Annotated[list[str], Field(description="Why observations were rejected (first 20).")]
+
+
+class DatabaseHealth(BaseModel):
+    ok: bool
+    backend: str
+    latency_ms: float | None
+    error: str | None
+
+
+class EngineHealth(BaseModel):
+    ok: bool
+    lag_s: Annotated[float, Field(description="Time since windows were last closed (s).")]
+    method: str
+    open_windows: int
+    tracks: int
+    roads: int
+    aps: int
+    subgrids: int
+    windows_closed: int
+
+
+class IngestHealth(BaseModel):
+    batches: int
+    observations: int
+    rejected: Annotated[
+        dict[str, int],
+        Field(description="Rejects by cause: batches for batch causes, else observations."),
+    ]
+    sequence_gaps: int
+    sequence_recovered: int
+
+
+class CalibrationHealth(BaseModel):
+    accepted: int
+    rejected: int
+    persisted: int
+    pending: int
+    dropped: int
+
+
+class HistoryHealth(BaseModel):
+    buffered: int
+    capacity: int
+    written: int
+    dropped: int
+    failing: bool
+    error: str | None
+
+
+class HealthOut(BaseModel):
+    status: Annotated[
+        Literal["ok", "degraded"],
+        Field(description="ok: database reachable and windows closing on time (HTTP 200)."),
+    ]
+    time: float
+    uptime_s: float
+    database: DatabaseHealth
+    engine: EngineHealth
+    ingest: IngestHealth
+    calibrations: CalibrationHealth
+    history: HistoryHealth
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` for the given error statuses, all with :class:`ErrorOut`."""
+    meaning = {
+        401: "Missing or invalid API token.",
+        403: "The token may not do this (a read token on a write endpoint).",
+        404: "No such id.",
+        409: "Conflicts with what is registered.",
+        413: "Request body too large.",
+        422: "Invalid input; the detail names the field.",
+        503: "The database is unavailable.",
+    }
+    return {code: {"model": ErrorOut, "description": meaning[code]} for code in codes}

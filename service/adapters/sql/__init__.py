@@ -1,0 +1,1 @@
+"""The SQL adapter: schema, async engine and sessions, migrations, repository functions."""

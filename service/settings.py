@@ -1,0 +1,491 @@
+"""Every setting of the control centre, in one class (DESIGN.md, STYLE.md 8).
+
+Values come from, highest precedence first: command-line flags (``rssi-centre serve
+--port 8080``, passed in as keyword arguments), environment variables with the prefix
+``RSSI_`` (``RSSI_PORT=8080``), a ``.env`` file is *not* read, and the defaults below.
+List settings take either a JSON array or a comma-separated string, in the environment
+and on the command line alike: ``RSSI_WRITE_TOKENS=tok1,tok2``.
+
+Settings are passed to :func:`service.app.create_app`; nothing reads them from a global.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from ap_agent.wire import is_valid_ap_id
+from service.engine import EngineSettings, Method
+from service.positioning import FilterBounds
+
+_LOOPBACK_NAMES = frozenset({"localhost", "localhost.localdomain", "ip6-localhost"})
+
+
+def split_list(value: Any) -> Any:
+    """A JSON array or a comma-separated string → list of stripped, non-empty strings."""
+    if isinstance(value, str):
+        text = value.strip()
+        if text.startswith("["):
+            try:
+                parsed = json.loads(text)
+            except ValueError as exc:
+                raise ValueError(f"not a JSON array: {exc}") from None
+            return parsed
+        return [part.strip() for part in text.split(",") if part.strip()]
+    return value
+
+
+def is_loopback_host(host: str) -> bool:
+    """Whether binding to ``host`` keeps the server reachable from this machine only."""
+    if host.lower() in _LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def normalise_database_url(url: str) -> str:
+    """The async-driver form of a database URL: ``sqlite://`` → ``sqlite+aiosqlite://``,
+    ``postgresql://`` (or ``postgres://``) → ``postgresql+asyncpg://``; others unchanged."""
+    scheme, sep, rest = url.partition("://")
+    if not sep:
+        raise ValueError(f"not a database URL (no '://'): {url!r}")
+    if scheme == "sqlite":
+        return f"sqlite+aiosqlite://{rest}"
+    if scheme in ("postgresql", "postgres"):
+        return f"postgresql+asyncpg://{rest}"
+    if scheme in ("sqlite+aiosqlite", "postgresql+asyncpg"):
+        return url
+    raise ValueError(
+        f"unsupported database URL scheme {scheme!r}: use sqlite[+aiosqlite] or "
+        "postgresql[+asyncpg]"
+    )
+
+
+_Tokens = Annotated[list[SecretStr], NoDecode]
+_Strings = Annotated[list[str], NoDecode]
+
+
+class CentreSettings(BaseSettings):
+    """Settings of one control centre process (env prefix ``RSSI_``)."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="RSSI_",
+        extra="forbid",
+        frozen=True,
+        validate_default=True,
+    )
+
+    # -- storage -------------------------------------------------------------------------
+    database_url: Annotated[
+        str,
+        Field(
+            description=(
+                "SQLAlchemy URL of the registry and history database: a SQLite file "
+                "(sqlite:///./rssi.db) or PostgreSQL (postgresql://user@host:5432/db); the "
+                "async drivers (aiosqlite, asyncpg) are filled in when not given."
+            )
+        ),
+    ] = "sqlite+aiosqlite:///./rssi.db"
+    migrate_on_start: Annotated[
+        bool,
+        Field(description="Apply the Alembic migrations up to head when the centre starts."),
+    ] = True
+    database_timeout_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            allow_inf_nan=False,
+            description=(
+                "Longest wait (s) for a database lock or connection before a statement "
+                "fails (SQLite busy timeout, PostgreSQL connect timeout)."
+            ),
+        ),
+    ] = 5.0
+
+    # -- HTTP ----------------------------------------------------------------------------
+    host: Annotated[
+        str,
+        Field(
+            min_length=1,
+            description=(
+                "Address the HTTP server binds to. Anything but loopback needs API tokens "
+                "(read_tokens / write_tokens)."
+            ),
+        ),
+    ] = "127.0.0.1"
+    port: Annotated[
+        int, Field(ge=0, le=65535, description="TCP port of the HTTP server (0: any free one).")
+    ] = 8000
+    read_tokens: Annotated[
+        _Tokens,
+        Field(
+            description=(
+                "Bearer tokens that may read (GET endpoints). When at least one is set, "
+                "every read needs a read or a write token."
+            )
+        ),
+    ] = []
+    write_tokens: Annotated[
+        _Tokens,
+        Field(
+            description=(
+                "Bearer tokens that may write (registry changes, calibrate now, observation "
+                "ingest) and read. When any token is configured, writes need one of these."
+            )
+        ),
+    ] = []
+    max_request_bytes: Annotated[
+        int,
+        Field(
+            ge=1024,
+            description="Largest request body accepted (bytes); larger ones get 413.",
+        ),
+    ] = 1_048_576
+    access_log: Annotated[
+        bool,
+        Field(
+            description=(
+                "Log every HTTP request (uvicorn's access log). Off by default: agents post "
+                "many batches a second, and ?token= query strings would land in the log."
+            )
+        ),
+    ] = False
+    log_level: Annotated[
+        Literal["debug", "info", "warning", "error"],
+        Field(description="Level of the centre's log on standard error."),
+    ] = "info"
+
+    # -- engine: windows, ranging, tracks ------------------------------------------------
+    method: Annotated[
+        Method,
+        Field(description="Fusion rule the centre runs and serves (patent, or a baseline)."),
+    ] = Method.PATENT
+    window_s: Annotated[
+        float,
+        Field(gt=0.0, allow_inf_nan=False, description="Length of a positioning window (s)."),
+    ] = 1.0
+    grace_s: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            allow_inf_nan=False,
+            description="A window closes this long (s) after its end; later samples are late.",
+        ),
+    ] = 0.5
+    d_min_m: Annotated[
+        float, Field(gt=0.0, allow_inf_nan=False, description="Shortest ranged distance (m).")
+    ] = 0.5
+    d_max_m: Annotated[
+        float, Field(gt=0.0, allow_inf_nan=False, description="Longest ranged distance (m).")
+    ] = 300.0
+    clamp_to_subgrid: Annotated[
+        bool,
+        Field(description="Move fixes outside their subgrid to its nearest point."),
+    ] = True
+    k1_max_age_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            allow_inf_nan=False,
+            description="Oldest previous fix (s) a k = 1 window may build on.",
+        ),
+    ] = 5.0
+    track_idle_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            allow_inf_nan=False,
+            description="A vehicle unheard for this long (s) is forgotten by the engine.",
+        ),
+    ] = 60.0
+    max_open_windows: Annotated[
+        int,
+        Field(ge=1, description="Most (vehicle, window) accumulators open at once."),
+    ] = 200_000
+    advance_interval_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            le=1.0,
+            allow_inf_nan=False,
+            description="How often (s) the centre closes due windows and emits their fixes.",
+        ),
+    ] = 0.05
+    max_clock_skew_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            allow_inf_nan=False,
+            description=(
+                "Observations whose capture time is further than this (s) from the centre's "
+                "clock, either way, are rejected (cause clock_skew)."
+            ),
+        ),
+    ] = 10.0
+    vehicles_recent_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            allow_inf_nan=False,
+            description="GET /v1/vehicles lists vehicles with a fix in the last this many s.",
+        ),
+    ] = 60.0
+
+    # -- calibration ---------------------------------------------------------------------
+    calibration_interval_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            allow_inf_nan=False,
+            description="Every subgrid is recalibrated this often (s).",
+        ),
+    ] = 60.0
+    calibration_window_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            allow_inf_nan=False,
+            description="A calibration uses the AP-to-AP samples of the last this many s.",
+        ),
+    ] = 120.0
+    calibration_min_samples: Annotated[
+        int,
+        Field(ge=1, description="Samples a peer needs to count in a calibration."),
+    ] = 5
+    lambda_min: Annotated[
+        float,
+        Field(gt=0.0, allow_inf_nan=False, description="Smallest λ a calibration may accept."),
+    ] = 1.0
+    lambda_max: Annotated[
+        float,
+        Field(gt=0.0, allow_inf_nan=False, description="Largest λ a calibration may accept."),
+    ] = 8.0
+    filter_k_lo: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            allow_inf_nan=False,
+            description="Gaussian filter: keep samples from μ − k_lo·σ (ranging and calibration).",
+        ),
+    ] = 0.15
+    filter_k_hi: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            allow_inf_nan=False,
+            description="Gaussian filter: keep samples up to μ + k_hi·σ (ranging and calibration).",
+        ),
+    ] = 3.09
+
+    # -- registry and history ------------------------------------------------------------
+    registry_refresh_s: Annotated[
+        float,
+        Field(
+            ge=0.0,
+            allow_inf_nan=False,
+            description=(
+                "Reload the registry from the database this often (s), for changes made by "
+                "another centre sharing it; 0: only on this centre's own REST changes."
+            ),
+        ),
+    ] = 30.0
+    history_retention_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            allow_inf_nan=False,
+            description="Fixes older than this (s) are deleted from the history.",
+        ),
+    ] = 7 * 86400.0
+    history_prune_interval_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            allow_inf_nan=False,
+            description="How often (s) old history is pruned.",
+        ),
+    ] = 600.0
+    history_buffer_size: Annotated[
+        int,
+        Field(
+            ge=1,
+            description=(
+                "Fixes waiting to be written, at most; beyond it the oldest are dropped "
+                "(and counted)."
+            ),
+        ),
+    ] = 100_000
+    history_batch_size: Annotated[
+        int, Field(ge=1, description="Fixes written per database transaction, at most.")
+    ] = 2000
+    history_flush_s: Annotated[
+        float,
+        Field(
+            gt=0.0,
+            allow_inf_nan=False,
+            description="History is written at least this often (s) while fixes wait.",
+        ),
+    ] = 0.5
+
+    # -- privacy -------------------------------------------------------------------------
+    pseudonym_secret: Annotated[
+        SecretStr | None,
+        Field(
+            description=(
+                "When set, vehicle MACs are replaced at ingest by a keyed hash (HMAC-SHA-256 "
+                "with this secret, shown as a locally administered MAC), so raw MACs are "
+                "never stored or served."
+            )
+        ),
+    ] = None
+
+    # -- zenoh and streaming -------------------------------------------------------------
+    zenoh_enabled: Annotated[
+        bool,
+        Field(description="Take observations from, and publish fixes on, zenoh."),
+    ] = True
+    zenoh_mode: Annotated[
+        Literal["peer", "client", "router"],
+        Field(description="Zenoh session mode."),
+    ] = "peer"
+    zenoh_listen: Annotated[
+        _Strings,
+        Field(description="Zenoh endpoints to listen on, e.g. tcp/127.0.0.1:7447."),
+    ] = ["tcp/127.0.0.1:7447"]
+    zenoh_connect: Annotated[
+        _Strings,
+        Field(description="Zenoh endpoints (routers or peers) to connect to."),
+    ] = []
+    zenoh_scouting: Annotated[
+        bool,
+        Field(description="Zenoh multicast scouting (discovering peers on the LAN)."),
+    ] = False
+    zenoh_config_file: Annotated[
+        Path | None,
+        Field(
+            description=(
+                "A zenoh JSON5 configuration file (TLS, authentication, access control), "
+                "merged under the explicit zenoh settings above."
+            )
+        ),
+    ] = None
+    key_prefix: Annotated[
+        str,
+        Field(
+            pattern=r"^[A-Za-z0-9_.-]+(/[A-Za-z0-9_.-]+)*$",
+            description="Prefix of every zenoh key expression (rssi/v1/obs/{ap_id}, ...).",
+        ),
+    ] = "rssi"
+    owned_roads: Annotated[
+        _Strings | None,
+        Field(
+            description=(
+                "Roads this centre positions (their APs' observations only); unset: all "
+                "roads of the registry."
+            )
+        ),
+    ] = None
+    ws_queue_size: Annotated[
+        int,
+        Field(
+            ge=1,
+            description=(
+                "Fixes queued per WebSocket client; a client that falls further behind "
+                "loses the oldest (counted)."
+            ),
+        ),
+    ] = 1000
+
+    @field_validator("read_tokens", "write_tokens", "zenoh_listen", "zenoh_connect", mode="before")
+    @classmethod
+    def _split(cls, value: Any) -> Any:
+        return split_list(value)
+
+    @field_validator("owned_roads", mode="before")
+    @classmethod
+    def _split_roads(cls, value: Any) -> Any:
+        if value is None or (isinstance(value, str) and not value.strip()):
+            return None
+        return split_list(value)
+
+    @field_validator("owned_roads")
+    @classmethod
+    def _road_ids(cls, value: list[str] | None) -> list[str] | None:
+        if value is not None:
+            for road_id in value:
+                if not is_valid_ap_id(road_id):
+                    raise ValueError(f"not a road id: {road_id!r}")
+        return value
+
+    @field_validator("read_tokens", "write_tokens")
+    @classmethod
+    def _tokens(cls, value: list[SecretStr]) -> list[SecretStr]:
+        for token in value:
+            secret = token.get_secret_value()
+            if len(secret) < 8 or any(c.isspace() for c in secret):
+                raise ValueError("API tokens need at least 8 characters and no whitespace")
+        return value
+
+    @field_validator("database_url")
+    @classmethod
+    def _database_url(cls, value: str) -> str:
+        return normalise_database_url(value)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> CentreSettings:
+        if not self.d_max_m > self.d_min_m:
+            raise ValueError(f"d_max_m ({self.d_max_m}) must exceed d_min_m ({self.d_min_m})")
+        if not self.lambda_max >= self.lambda_min:
+            raise ValueError(
+                f"lambda_max ({self.lambda_max}) must be at least lambda_min ({self.lambda_min})"
+            )
+        return self
+
+    # -- derived -------------------------------------------------------------------------
+
+    @property
+    def auth_configured(self) -> bool:
+        """Whether any API token is configured."""
+        return bool(self.read_tokens or self.write_tokens)
+
+    def listen_problem(self) -> str | None:
+        """Why the centre must not listen as configured, or None when it may."""
+        if self.auth_configured or is_loopback_host(self.host):
+            return None
+        return (
+            f"refusing to listen on {self.host!r} without API tokens: anyone who can reach it "
+            "could change the registry. Set RSSI_WRITE_TOKENS (and RSSI_READ_TOKENS), or "
+            "listen on loopback (127.0.0.1 or ::1)."
+        )
+
+    def engine_settings(self) -> EngineSettings:
+        """The engine's share of these settings."""
+        bounds = FilterBounds(self.filter_k_lo, self.filter_k_hi)
+        return EngineSettings(
+            window_s=self.window_s,
+            grace_s=self.grace_s,
+            filter_bounds=bounds,
+            d_min_m=self.d_min_m,
+            d_max_m=self.d_max_m,
+            clamp_to_subgrid=self.clamp_to_subgrid,
+            k1_max_age_s=self.k1_max_age_s,
+            track_idle_s=self.track_idle_s,
+            calibration_interval_s=self.calibration_interval_s,
+            calibration_window_s=self.calibration_window_s,
+            calibration_min_samples=self.calibration_min_samples,
+            lambda_bounds=(self.lambda_min, self.lambda_max),
+            calibration_filter_bounds=bounds,
+            max_open_windows=self.max_open_windows,
+        )
+
+    @property
+    def calibration_tick_s(self) -> float:
+        """How often the calibration timer looks for due subgrids (s)."""
+        return max(0.05, min(1.0, self.calibration_interval_s / 4.0))
