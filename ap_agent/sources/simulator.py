@@ -34,10 +34,12 @@ intervals asked for, the same seed gives the same frames, so
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import OrderedDict
 from collections.abc import Collection, Iterable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -50,6 +52,10 @@ from ap_agent.sources.sim.traffic import Trip, TripPlanner
 from ap_agent.sources.sim.truth import GroundTruth, LaneChange, VehicleTruth
 from ap_agent.wire import Observation, ObservationBatch
 
+if TYPE_CHECKING:
+    from ap_agent.settings import AgentSettings
+    from ap_agent.sources.sim.agent import SimulatedSource
+
 __all__ = [
     "BLOCK_S",
     "GroundTruth",
@@ -61,6 +67,7 @@ __all__ = [
     "SimulatedSubgrid",
     "VehicleTruth",
     "iter_batches",
+    "open_source",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -139,7 +146,8 @@ class RoadSimulator:
 
     Generation is a pure function of the seed, the scenario and the calibration rounds
     requested with :meth:`probe`. :meth:`batches` is stateful (sequence numbers, and it
-    refuses to publish an interval twice); :meth:`observations` is not.
+    refuses to publish an interval twice); :meth:`observations` is not. Not thread-safe:
+    callers on several threads share it under a lock.
     """
 
     def __init__(self, scenario: Scenario, seed: int | None = None) -> None:
@@ -198,6 +206,10 @@ class RoadSimulator:
         )
         self._blocks: OrderedDict[int, ObservationArrays] = OrderedDict()
         self._rounds: dict[tuple[int, int], ObservationArrays] = {}
+        # Rounds by start time (µs), so an interval finds its rounds by bisection.
+        self._round_index: list[tuple[int, tuple[int, int]]] = []
+        probes = scenario.probes
+        self._round_span_us = round((probes.round_frames - 1) * probes.round_spacing_s * _US)
         self._seq = [0] * n_aps
         self._batch_period: float | None = None
         self._batched_until = -math.inf
@@ -245,11 +257,9 @@ class RoadSimulator:
         first = max(0, math.floor((rel0 - self._margin) / BLOCK_S))
         last = math.floor((rel1 + self._margin) / BLOCK_S)
         parts = [self._block(b) for b in range(first, last + 1)]
-        parts += [
-            arrays
-            for arrays in self._rounds.values()
-            if len(arrays) and arrays.ts[0] < t1 and arrays.ts[-1] >= t0
-        ]
+        lo = bisect.bisect_left(self._round_index, (math.floor(t0 * _US) - self._round_span_us,))
+        hi = bisect.bisect_left(self._round_index, (math.ceil(t1 * _US) + 1,))
+        parts += [self._rounds[key] for _, key in self._round_index[lo:hi]]
         merged = ObservationArrays.concatenate(parts)
         return merged.take((merged.ts >= t0) & (merged.ts < t1))
 
@@ -373,6 +383,7 @@ class RoadSimulator:
         key = (index, round(t * _US))
         if key not in self._rounds:
             self._rounds[key] = self.probe_round(ap_id, t)
+            bisect.insort(self._round_index, (key[1], key))
         return self._rounds[key]
 
     def probe_round(self, ap_id: str, t: float) -> ObservationArrays:
@@ -528,3 +539,14 @@ def iter_batches(
         yield simulator.batches(
             t0 + n * step_s, min(t0 + (n + 1) * step_s, t1), batch_period_s=batch_period_s
         )
+
+
+def open_source(argument: str, settings: AgentSettings) -> SimulatedSource:
+    """The agent's ``sim:NAME_OR_PATH[@START]`` source (see :mod:`ap_agent.sources.sim.agent`).
+
+    Raises :class:`~ap_agent.sources.base.SourceError` with a one-line reason.
+    """
+    # Imported here: the agent source builds on this module.
+    from ap_agent.sources.sim.agent import open_source as open_simulated
+
+    return open_simulated(argument, settings)

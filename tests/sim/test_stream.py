@@ -237,6 +237,11 @@ def test_a_calibration_round_joins_the_stream(small_scenario: Scenario) -> None:
     assert {sim.road.aps[a].ap_id for a in heard.ap_index} >= {"L-0000", "L-0002", "R-0001"}
     after = sim.observations(start + 10.0, start + 20.0)
     assert len(after) == len(before) + len(heard)
+    # An interval inside the round finds its frames there.
+    middle = sim.observations(start + 12.45, start + 12.55)
+    in_round = (middle.mac_index == sender) & np.isin(middle.ts, heard.ts)
+    expected = (heard.ts >= start + 12.45) & (heard.ts < start + 12.55)
+    assert in_round.sum() == expected.sum() > 0
     published = [o for b in sim.batches(start + 10.0, start + 20.0) for o in b.obs]
     assert len(published) == len(after)
     assert sum(o.mac == sim.road.aps[sender].mac for o in published) > len(heard)
