@@ -208,7 +208,6 @@ class RoadSimulator:
         self._rounds: dict[tuple[int, int], ObservationArrays] = {}
         # Rounds by start time (µs), so an interval finds its rounds by bisection.
         self._round_index: list[tuple[int, tuple[int, int]]] = []
-        probes = scenario.probes
         self._round_span_us = round((probes.round_frames - 1) * probes.round_spacing_s * _US)
         self._seq = [0] * n_aps
         self._batch_period: float | None = None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import threading
+from collections.abc import Callable
 
 import pytest
 
@@ -26,7 +27,7 @@ class _Sink:
         self.skipped.append(cause)
 
 
-def _fake_clock(start: float, step: float) -> tuple[list[float], object]:
+def _fake_clock(start: float, step: float) -> tuple[list[float], Callable[[], float]]:
     times = itertools.count()
     seen: list[float] = []
 
@@ -41,7 +42,7 @@ def _fake_clock(start: float, step: float) -> tuple[list[float], object]:
 def test_the_source_feeds_what_its_ap_hears(small_scenario: Scenario) -> None:
     start = small_scenario.run.start_time
     seen, clock = _fake_clock(start + 5.0, 0.5)
-    source = SimulatedSource(RoadSimulator(small_scenario), "R-0001", "test", clock=clock)  # type: ignore[arg-type]
+    source = SimulatedSource(RoadSimulator(small_scenario), "R-0001", "test", clock=clock)
     assert isinstance(source, ProbeCapable)
     assert "R-0001" in source.description
     sink = _Sink()
@@ -60,7 +61,7 @@ def test_probe_requests_schedule_rounds(small_scenario: Scenario) -> None:
     start = small_scenario.run.start_time
     _, clock = _fake_clock(start + 5.0, 0.0)
     sim = RoadSimulator(small_scenario)
-    source = SimulatedSource(sim, "R-0001", "test", clock=clock)  # type: ignore[arg-type]
+    source = SimulatedSource(sim, "R-0001", "test", clock=clock)
     result = source.probe(ProbeRequest("R-0002", b""))
     assert result.ok
     assert "by R-0001" in result.detail
