@@ -67,7 +67,10 @@ METHODS: tuple[Method, ...] = (
     Method.PATENT_FIXED,
     Method.THREE_POINT,
     Method.LEAST_SQUARES,
+    Method.TRACKER,
 )
+SILENT_CASES = frozenset({"predicted", "tracker_predicted"})
+"""Fixes of windows in which no AP heard the vehicle (tracking only)."""
 CLAIM_RANGING = 0.36
 CLAIM_POSITIONING = 0.42
 ADVANCE_STEP_S = 0.1
@@ -247,6 +250,7 @@ class Evaluation:
     by_case: dict[str, ByGroup]
     claims: dict[str, dict[str, Any]]
     calibration: dict[str, Any]
+    tracking: dict[str, Any] = field(default_factory=dict)
     rows: list[dict[str, Any]] = field(repr=False, default_factory=list)
     lambda_series: dict[str, list[float]] = field(repr=False, default_factory=dict)
 
@@ -265,6 +269,7 @@ class Evaluation:
             "by_case": self.by_case,
             "claims": self.claims,
             "calibration": self.calibration,
+            "tracking": self.tracking,
         }
 
 
@@ -290,6 +295,7 @@ class _Scored:
     ranging: dict[str, dict[str, float]]
     windows: int
     rows: list[dict[str, Any]]
+    tracking: dict[str, Any]
 
 
 def _figures(values: FloatArray) -> dict[str, float]:
@@ -316,6 +322,7 @@ def _score(
     clamp: bool,
     methods: Sequence[Method],
     truth: dict[tuple[str, int], tuple[float, float]],
+    present: dict[tuple[str, int], bool],
     ap_xy: dict[str, tuple[float, float]],
     centres: dict[str, tuple[float, float]],
 ) -> _Scored:
@@ -324,13 +331,19 @@ def _score(
     relative: dict[str, list[float]] = {Method.PATENT.value: [], Method.PATENT_FIXED.value: []}
     centre_errors: list[float] = []
     rows: list[dict[str, Any]] = []
+    tracked: list[tuple[float, float, bool]] = []  # error, squared Mahalanobis, predicted
     for fix in run.fixes:
         key = (fix.mac, fix.window)
         tx, ty = truth[key]
         resolved = fix.x is not None and fix.y is not None
         error = math.hypot(fix.x - tx, fix.y - ty) if resolved else math.nan  # type: ignore[operator]
-        errors[fix.method][key] = error
-        fixes[fix.method][key] = fix
+        if fix.method == Method.TRACKER.value and fix.filtered is not None and present[key]:
+            tracked.append((error, _mahalanobis2(fix, tx, ty), fix.case == "tracker_predicted"))
+        if fix.case == "predicted":
+            continue  # a silent window: only the tracker has something to say
+        if fix.case != "tracker_predicted":
+            errors[fix.method][key] = error
+            fixes[fix.method][key] = fix
         rows.append(
             {
                 "clamp": clamp,
@@ -382,8 +395,49 @@ def _score(
         "fixed": _spread(np.array(relative[Method.PATENT_FIXED.value])),
     }
     return _Scored(
-        positioning, by_k, by_case, _spread(np.array(centre_errors)), ranging, len(keys), rows
+        positioning,
+        by_k,
+        by_case,
+        _spread(np.array(centre_errors)),
+        ranging,
+        len(keys),
+        rows,
+        _tracking_figures(tracked),
     )
+
+
+def _mahalanobis2(fix: PositionFix, tx: float, ty: float) -> float:
+    """Squared Mahalanobis distance of the truth under the fix's ``filtered`` covariance."""
+    assert fix.filtered is not None
+    (a, b), (_b, c) = fix.filtered.cov
+    dx, dy = tx - fix.filtered.x, ty - fix.filtered.y
+    det = a * c - b * b
+    if det <= 0.0:
+        return math.inf
+    return (c * dx * dx - 2 * b * dx * dy + a * dy * dy) / det
+
+
+def _tracking_figures(tracked: list[tuple[float, float, bool]]) -> dict[str, Any]:
+    """Coverage of the tracker's covariance and its figures on heard and silent windows.
+
+    Over the windows in which the vehicle exists (the simulator knows), the share whose
+    true position has squared Mahalanobis distance ≤ 1 and ≤ 4 under ``cov`` (a 2-D normal
+    gives 39.3% and 86.5%).
+    """
+    if not tracked:
+        return {}
+    err = np.array([e for e, _m, _p in tracked])
+    m2 = np.array([m for _e, m, _p in tracked])
+    silent = np.array([p for _e, _m, p in tracked])
+    return {
+        "windows_alive": len(tracked),
+        "windows_silent": int(silent.sum()),
+        "availability_alive": float(np.isfinite(err).mean()),
+        "coverage_m2_le_1": float(np.mean(m2 <= 1.0)),
+        "coverage_m2_le_4": float(np.mean(m2 <= 4.0)),
+        "heard": _spread(err[~silent]),
+        "silent": _spread(err[silent]),
+    }
 
 
 def evaluate(
@@ -397,7 +451,7 @@ def evaluate(
     ``methods`` must include ``patent`` and ``patent_fixed`` (the ranging comparison) and
     ``three_point`` (the positioning claim).
     """
-    settings = settings or EngineSettings()
+    settings = settings or EngineSettings(tracking=Method.TRACKER in methods)
     started = time.perf_counter()
     sim, runs, fed = simulate(scenario, seed, settings, methods)
     elapsed = time.perf_counter() - started
@@ -410,16 +464,33 @@ def evaluate(
         for sg in sim.road.subgrids
     }
     truth: dict[tuple[str, int], tuple[float, float]] = {}
+    present: dict[tuple[str, int], bool] = {}
     by_mac: dict[str, dict[int, float]] = {}
     for fix in runs[True].fixes + runs[False].fixes:
         by_mac.setdefault(fix.mac, {})[fix.window] = fix.ts
     for mac, windows in by_mac.items():
-        xy = sim.truth.positions(mac, np.array(list(windows.values())))
-        for window, (x, y) in zip(windows, xy.tolist(), strict=True):
+        times = np.array(list(windows.values()))
+        xy = sim.truth.positions(mac, times)
+        exists = sim.truth.present(mac, times)
+        for window, (x, y), alive in zip(windows, xy.tolist(), exists.tolist(), strict=True):
             truth[(mac, window)] = (x, y)
-    scored = {clamp: _score(runs[clamp], clamp, methods, truth, ap_xy, centres) for clamp in runs}
+            present[(mac, window)] = bool(alive)
+    scored = {
+        clamp: _score(runs[clamp], clamp, methods, truth, present, ap_xy, centres) for clamp in runs
+    }
     tags = {True: "clamped", False: "unclamped"}
     positioning = {tags[c]: s.positioning for c, s in scored.items()}
+    tracking = scored[True].tracking
+    clamped = positioning["clamped"]
+    if Method.TRACKER.value in clamped:
+        mean = clamped[Method.TRACKER.value]["common_windows"]["mean"]
+        patent = clamped[Method.PATENT.value]["common_windows"]["mean"]
+        tracking["ratio_to_patent"] = mean / patent if patent > 0 else math.nan
+        tracking["lowest"] = all(
+            mean < figures["common_windows"]["mean"]
+            for name, figures in clamped.items()
+            if name != Method.TRACKER.value
+        )
     calibration, lambda_series = _calibration_summary(sim, runs[True].calibrations)
     return Evaluation(
         scenario=scenario.name,
@@ -437,6 +508,7 @@ def evaluate(
         calibration=calibration,
         rows=[row for s in scored.values() for row in s.rows],
         lambda_series=lambda_series,
+        tracking=tracking,
     )
 
 
@@ -538,6 +610,22 @@ def format_report(result: Evaluation) -> str:
             f"  {name}: claimed {claim['claim']:.0%}, measured {claim['measured']:.1%} "
             f"→ {claim['verdict']}  ({claim['basis']})"
         )
+    track = result.tracking
+    if track:
+        lines.append(
+            f"Tracker: {track['windows_alive']:,} windows alive ({track['windows_silent']:,} "
+            f"silent, predicted), position on {track['availability_alive']:.1%} of them; mean "
+            f"error heard {track['heard']['mean']:.2f} m, silent {track['silent']['mean']:.2f} m"
+        )
+        lines.append(
+            f"  honest uncertainty: truth within Mahalanobis 1 in {track['coverage_m2_le_1']:.1%} "
+            f"and within 2 in {track['coverage_m2_le_4']:.1%} of windows (2-D normal: 39.3%, 86.5%)"
+        )
+        if "ratio_to_patent" in track:
+            lines.append(
+                f"  mean error {track['ratio_to_patent']:.2f}× the patent fusion's on common "
+                f"windows; lower than every other method: {'yes' if track['lowest'] else 'no'}"
+            )
     cal = result.calibration
     lines.append(
         f"Calibration: {cal['attempts']} attempts, {cal['accepted']} accepted; mean |λ − true "

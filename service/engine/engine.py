@@ -32,11 +32,12 @@ import heapq
 import math
 from collections import Counter, deque
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 from ap_agent.wire import Observation
 from service.engine.registry import APInfo, Registry, RoadInfo, SubgridInfo
+from service.engine.tracking import HeardWindow, RoadTrackers
 from service.positioning import (
     LABELS,
     CalibrationResult,
@@ -51,6 +52,8 @@ from service.positioning import (
     rssi_to_distance,
     three_point_weighted_centroid,
 )
+from service.positioning.calibration import Link, fit_road_radio
+from service.positioning.tracking import TrackerConfig, TrackEstimate
 
 
 class Method(Enum):
@@ -62,6 +65,8 @@ class Method(Enum):
     PATENT_FIXED = "patent_fixed"
     THREE_POINT_FIXED = "three_point_fixed"
     LEAST_SQUARES_FIXED = "least_squares_fixed"
+    TRACKER = "tracker"
+    """The road-aware particle filter (beyond the patent); needs ``tracking``."""
 
     @property
     def fixed(self) -> bool:
@@ -96,6 +101,11 @@ class EngineSettings:
     max_open_windows: int = 200_000
     max_samples_per_ap: int = 256
     max_calibration_samples: int = 10_000
+    tracking: bool = False
+    """Run the tracker on every window; every fix then carries ``filtered``."""
+    tracker: TrackerConfig = field(default_factory=TrackerConfig)
+    tracker_sigma_db: float = 6.0
+    """Shadowing σ the tracker assumes until a calibration has measured it (dB)."""
 
     def __post_init__(self) -> None:
         positive = {
@@ -155,6 +165,8 @@ class PositionFix:
     lam: float
     a_dbm: float
     unclamped: tuple[float, float] | None = None
+    filtered: TrackEstimate | None = None
+    """The tracker's estimate for this vehicle and window, when tracking is on."""
 
     @property
     def resolved(self) -> bool:
@@ -234,13 +246,19 @@ class Engine:
         self.methods = tuple(Method(m) for m in methods)
         if not self.methods:
             raise ValueError("an engine needs at least one method")
+        if Method.TRACKER in self.methods and not self.settings.tracking:
+            raise ValueError("the tracker method needs tracking=True in the engine settings")
+        self._trackers: RoadTrackers | None = None
+        self._rssi_floor = math.inf
         self.stats = EngineStats()
         self._vehicle_id = vehicle_id
         self._open: dict[int, dict[str, _Window]] = {}
         self._open_heap: list[int] = []
         self._open_count = 0
         self._closed_through = -(2**62)
-        self._tracks: dict[Method, dict[str, _Track]] = {m: {} for m in self.methods}
+        self._tracks: dict[Method, dict[str, _Track]] = {
+            m: {} for m in self.methods if m is not Method.TRACKER
+        }
         self._last_prune = -math.inf
         self._samples: dict[tuple[str, str], deque[tuple[float, float]]] = {}
         self._subgrids: dict[str, _SubgridState] = {}
@@ -276,6 +294,13 @@ class Engine:
                 by_ap.setdefault(ap_id, []).append((state, label))
         self._subgrids = states
         self._subgrids_of_ap = by_ap
+        if self.settings.tracking:
+            if self._trackers is None:
+                self._trackers = RoadTrackers(
+                    registry, self.settings.tracker, self.settings.tracker_sigma_db
+                )
+            else:
+                self._trackers.set_registry(registry)
 
     def lambda_of(self, subgrid_id: str) -> float:
         """Current λ of a subgrid (λ0 until a calibration is accepted)."""
@@ -288,19 +313,33 @@ class Engine:
 
     def track_count(self, method: Method | str = Method.PATENT) -> int:
         """Vehicles currently tracked by ``method``."""
-        return len(self._tracks[Method(method)])
+        method = Method(method)
+        if method is Method.TRACKER:
+            return 0 if self._trackers is None else len(self._trackers)
+        return len(self._tracks[method])
 
     # -- ingest ----------------------------------------------------------------------
 
     def observe(self, ap_id: str, mac: str, rssi: float, ts: float) -> str | None:
         """Take one validated observation heard by ``ap_id``; return a reject cause or None.
 
-        Causes: ``unknown_ap`` (the receiving AP is not registered), ``late`` (its window
-        has closed), ``overflow`` (the open-window or per-AP sample bound is reached).
+        Causes: ``unknown_ap`` (the receiving AP is not registered), ``bad_rssi`` (not a
+        number in [-120, 0] dBm), ``bad_ts`` (not finite), ``late`` (its window has closed),
+        ``overflow`` (the open-window or per-AP sample bound is reached). The wire schema
+        already refuses bad values; the checks here keep a caller that skipped it from
+        breaking a window.
         """
         if ap_id not in self._aps:
             self.stats.rejected["unknown_ap"] += 1
             return "unknown_ap"
+        if not -120.0 <= rssi <= 0.0:  # NaN fails both comparisons
+            self.stats.rejected["bad_rssi"] += 1
+            return "bad_rssi"
+        if not math.isfinite(ts):
+            self.stats.rejected["bad_ts"] += 1
+            return "bad_ts"
+        if rssi < self._rssi_floor:
+            self._rssi_floor = rssi
         peer = self._ap_by_mac.get(mac)
         if peer is not None:
             key = (ap_id, peer)
@@ -368,8 +407,7 @@ class Engine:
             index = heapq.heappop(heap)
             windows = self._open.pop(index)
             self._open_count -= len(windows)
-            for mac in sorted(windows):
-                fixes.extend(self._close(mac, index, windows[mac]))
+            fixes.extend(self._close_index(index, windows))
         # The highest window index whose deadline has passed, opened or not.
         closed = math.floor((now - g) / w) - 1
         while (closed + 2) * w + g < now:
@@ -383,21 +421,152 @@ class Engine:
             self._prune(now)
         return fixes
 
-    def _close(self, mac: str, index: int, window: _Window) -> list[PositionFix]:
-        self.stats.windows_closed += 1
-        ts = window.ts_sum / window.count
+    def _close_index(self, index: int, windows: dict[str, _Window]) -> list[PositionFix]:
+        """Fixes of every vehicle heard in window ``index``, then, with tracking, the
+        predictions for alive vehicles that no AP heard in it."""
         bounds = self.settings.filter_bounds
-        filtered: dict[str, tuple[float, int]] = {}
-        for ap_id, samples in window.rssi.items():
-            value = gaussian_filter(samples, bounds)
-            assert value is not None  # every AP in the window has a sample
-            filtered[ap_id] = (value, len(samples))
-        out = []
-        for method in self.methods:
-            fix = self._resolve(method, mac, index, ts, filtered)
-            out.append(fix)
-            self.stats.fixes[f"{method.value}:{fix.case}"] += 1
+        closed: list[tuple[str, float, dict[str, tuple[float, int]], dict[str, float]]] = []
+        for mac in sorted(windows):
+            window = windows[mac]
+            self.stats.windows_closed += 1
+            filtered: dict[str, tuple[float, int]] = {}
+            means: dict[str, float] = {}
+            for ap_id, samples in window.rssi.items():
+                value = gaussian_filter(samples, bounds)
+                assert value is not None  # every AP in the window has a sample
+                filtered[ap_id] = (value, len(samples))
+                means[ap_id] = math.fsum(samples) / len(samples)
+            closed.append((mac, window.ts_sum / window.count, filtered, means))
+        per_mac: list[dict[Method, PositionFix]] = []
+        for mac, ts, filtered, _means in closed:
+            per_mac.append(
+                {
+                    m: self._resolve(m, mac, index, ts, filtered)
+                    for m in self.methods
+                    if m is not Method.TRACKER
+                }
+            )
+        out: list[PositionFix] = []
+        if self._trackers is None:
+            for fixes in per_mac:
+                out.extend(fixes.values())
+        else:
+            out = self._track_index(index, closed, per_mac)
+        for fix in out:
+            self.stats.fixes[f"{fix.method}:{fix.case}"] += 1
         return out
+
+    def _track_index(
+        self,
+        index: int,
+        closed: list[tuple[str, float, dict[str, tuple[float, int]], dict[str, float]]],
+        per_mac: list[dict[Method, PositionFix]],
+    ) -> list[PositionFix]:
+        trackers = self._trackers
+        assert trackers is not None
+        trackers.set_sensitivity(self._rssi_floor)
+        heard: dict[str, HeardWindow] = {}
+        chosen: dict[str, tuple[_SubgridState, dict[str, str]]] = {}
+        for (mac, ts, filtered, means), fixes in zip(closed, per_mac, strict=True):
+            state, labels = self._choose(filtered, trackers.last_subgrid(mac))
+            chosen[mac] = (state, labels)
+            # Unclamped: a vehicle entering the road is outside the first subgrid.
+            hint = next((f.unclamped for f in fixes.values() if f.unclamped is not None), None)
+            ap_ids = tuple(filtered)
+            heard[mac] = HeardWindow(
+                state.info.road_id,
+                state.info.subgrid_id,
+                ts,
+                ap_ids,
+                tuple(means[a] for a in ap_ids),
+                tuple(filtered[a][1] for a in ap_ids),
+                hint,
+            )
+        estimates = trackers.step(heard)
+        out: list[PositionFix] = []
+        for (mac, ts, filtered, _means), fixes in zip(closed, per_mac, strict=True):
+            estimate = estimates.get(mac)
+            for method in self.methods:
+                if method is Method.TRACKER:
+                    state, labels = chosen[mac]
+                    out.append(self._tracker_fix(mac, index, ts, state, labels, filtered, estimate))
+                else:
+                    out.append(replace(fixes[method], filtered=estimate))
+        silent_ts = (index + 0.5) * self.settings.window_s
+        silent = trackers.predict_silent(silent_ts, set(heard))
+        primary = next((m for m in self.methods if m is not Method.TRACKER), None)
+        for mac in sorted(silent):
+            road_id, subgrid_id, estimate = silent[mac]
+            last = self._subgrids.get(subgrid_id)
+            if last is None:
+                continue  # the subgrid left the registry since the vehicle was heard
+            if primary is not None:
+                lam = state.info.lambda0 if primary.fixed else state.lam
+                out.append(
+                    PositionFix(
+                        mac,
+                        silent_ts,
+                        index,
+                        primary.value,
+                        road_id,
+                        subgrid_id,
+                        0,
+                        "predicted",
+                        None,
+                        None,
+                        None,
+                        None,
+                        {},
+                        lam,
+                        state.info.a_dbm,
+                        filtered=estimate,
+                    )
+                )
+            if Method.TRACKER in self.methods:
+                out.append(self._tracker_fix(mac, index, silent_ts, state, {}, {}, estimate))
+        return out
+
+    def _tracker_fix(
+        self,
+        mac: str,
+        index: int,
+        ts: float,
+        state: _SubgridState,
+        labels: dict[str, str],
+        filtered: dict[str, tuple[float, int]],
+        estimate: TrackEstimate | None,
+    ) -> PositionFix:
+        info = state.info
+        cfg = self.settings
+        readings = {}
+        for label, ap_id in labels.items():
+            rssi, n = filtered[ap_id]
+            d = rssi_to_distance(rssi, info.a_dbm, state.lam, cfg.d_min_m, cfg.d_max_m)
+            readings[label] = APReading(ap_id, rssi, n, d)
+        if estimate is None:
+            x = y = s = t = None
+            case = "tracker_unavailable"
+        else:
+            x, y, s, t = estimate.x, estimate.y, estimate.s, estimate.t
+            case = "tracker_predicted" if estimate.predicted else "tracker"
+        return PositionFix(
+            mac,
+            ts,
+            index,
+            Method.TRACKER.value,
+            info.road_id,
+            info.subgrid_id,
+            len(labels),
+            case,
+            x,
+            y,
+            s,
+            t,
+            readings,
+            state.lam,
+            info.a_dbm,
+            filtered=estimate,
+        )
 
     def _choose(
         self, filtered: dict[str, tuple[float, int]], previous_subgrid: str | None
@@ -522,6 +691,8 @@ class Engine:
             for mac in stale:
                 del tracks[mac]
             self.stats.tracks_forgotten += len(stale)
+        if self._trackers is not None:
+            self._trackers.prune(horizon)
         cutoff = now - self.settings.calibration_window_s
         for key in [k for k, s in self._samples.items() if not s or s[-1][0] < cutoff]:
             del self._samples[key]
@@ -529,13 +700,46 @@ class Engine:
     # -- calibration -----------------------------------------------------------------
 
     def calibrate_due(self, now: float) -> list[CalibrationAttempt]:
-        """Recalibrate every subgrid whose last attempt is ``calibration_interval_s`` old."""
+        """Recalibrate every subgrid whose last attempt is ``calibration_interval_s`` old.
+
+        With tracking on, each road with a subgrid due also refits the tracker's radio
+        model (:func:`~service.positioning.calibration.fit_road_radio`) from all its AP
+        pairs' samples in the calibration window.
+        """
         interval = self.settings.calibration_interval_s
-        return [
+        attempts = [
             self.calibrate(sid, now)
             for sid, state in self._subgrids.items()
             if now - state.last_attempt >= interval
         ]
+        if self._trackers is not None:
+            for road_id in sorted({self._subgrids[a.subgrid_id].info.road_id for a in attempts}):
+                self._fit_road_radio(road_id, now)
+        return attempts
+
+    def _fit_road_radio(self, road_id: str, now: float) -> None:
+        assert self._trackers is not None
+        cfg = self.settings
+        start = now - cfg.calibration_window_s
+        aps = {ap.ap_id: ap for ap in self.registry.aps if ap.road_id == road_id}
+        subgrids = [s.info for s in self._subgrids.values() if s.info.road_id == road_id]
+        links = []
+        for (rx, tx), samples in self._samples.items():
+            if rx in aps and tx in aps:
+                a, b = aps[rx], aps[tx]
+                window = [rssi for ts, rssi in samples if start <= ts <= now]
+                links.append(Link(rx, tx, math.hypot(a.x - b.x, a.y - b.y), window))
+        a_dbm = math.fsum(sg.a_dbm for sg in subgrids) / len(subgrids)
+        floor = self._rssi_floor if math.isfinite(self._rssi_floor) else None
+        fit = fit_road_radio(
+            a_dbm,
+            links,
+            min_samples=cfg.calibration_min_samples,
+            bounds=cfg.lambda_bounds,
+            floor_dbm=floor,
+        )
+        if fit is not None:
+            self._trackers.calibrated(road_id, fit)
 
     def calibrate(self, subgrid_id: str, now: float) -> CalibrationAttempt:
         """Calibrate one subgrid now from its reference AP's samples of its peers.

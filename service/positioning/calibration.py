@@ -17,6 +17,8 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from service.positioning.ranging import (
     DEFAULT_FILTER_BOUNDS,
     FilterBounds,
@@ -137,6 +139,116 @@ def calibrate_lambda(
             f"λ = {lam:.4g} is outside the plausible range [{lo:g}, {hi:g}]",
         )
     return CalibrationResult(True, lam, lam, a_dbm, filtered, counts, peer_lambdas)
+
+
+@dataclass(frozen=True, slots=True)
+class Link:
+    """What AP ``rx`` heard from AP ``tx`` at the surveyed distance ``distance_m`` (m)."""
+
+    rx: str
+    tx: str
+    distance_m: float
+    rssi_dbm: Sequence[float]
+
+
+@dataclass(frozen=True, slots=True)
+class RoadRadioFit:
+    """Extension: one road's exponent, per-AP gain offsets (dB) and shadowing σ (dB)."""
+
+    lam: float
+    offsets_db: dict[str, float]
+    sigma_db: float
+    links: int
+    samples: int
+
+
+def fit_road_radio(
+    a_dbm: float,
+    links: Sequence[Link],
+    *,
+    min_samples: int = DEFAULT_MIN_SAMPLES,
+    offset_prior_db: float = 3.0,
+    bounds: tuple[float, float] = DEFAULT_LAMBDA_BOUNDS,
+    floor_dbm: float | None = None,
+    floor_margin_sigma: float = 2.0,
+) -> RoadRadioFit | None:
+    """Extension beyond the patent: λ, per-AP offsets and σ of a road from all its AP pairs.
+
+    Model, per sample of AP ``rx`` hearing AP ``tx`` at distance ``l``:
+    ``r = A − 10·λ·log10(l) + o_rx + o_tx + ε``, ``ε ~ N(0, σ²)``: a constant gain offset
+    per AP acts on what it receives and what it sends. Solved by least squares over every
+    sample of every link with at least ``min_samples`` samples and ``l > 1 m``, with a weak
+    prior ``o ~ N(0, offset_prior_db²)`` against a nominal 5 dB shadowing, so that an AP
+    heard by few others stays near 0. σ is the residual root mean square with the fitted
+    parameters' degrees of freedom removed. Plain means, no Gaussian filter: no bias.
+
+    Radios report nothing below their sensitivity ``floor_dbm``, so the readings of a link
+    whose mean lies near it are only its upper part and would pull λ down. With a floor
+    given, links whose fitted mean is within ``floor_margin_sigma``·σ of it are left out
+    and the fit repeated (at most three times). ``None`` when fewer than two usable links
+    remain or λ falls outside ``bounds``.
+    """
+    lo, hi = _check_bounds(bounds)
+    used = [
+        link
+        for link in links
+        if len(link.rssi_dbm) >= min_samples and link.distance_m > MIN_PEER_DISTANCE_M
+    ]
+    fit: RoadRadioFit | None = None
+    for _ in range(3):
+        if len(used) < 2:
+            return None
+        fit = _solve_road_radio(a_dbm, used, offset_prior_db)
+        if floor_dbm is None:
+            break
+        limit = floor_dbm + floor_margin_sigma * fit.sigma_db
+        kept = [
+            link
+            for link in used
+            if a_dbm
+            - 10.0 * fit.lam * math.log10(link.distance_m)
+            + fit.offsets_db[link.rx]
+            + fit.offsets_db[link.tx]
+            >= limit
+        ]
+        if len(kept) == len(used):
+            break
+        used = kept
+    assert fit is not None
+    return fit if lo <= fit.lam <= hi else None
+
+
+def _solve_road_radio(a_dbm: float, used: Sequence[Link], offset_prior_db: float) -> RoadRadioFit:
+    aps = sorted({link.rx for link in used} | {link.tx for link in used})
+    column = {ap: n + 1 for n, ap in enumerate(aps)}
+    rows = len(used) + len(aps)
+    design = np.zeros((rows, 1 + len(aps)))
+    target = np.zeros(rows)
+    weight = np.zeros(rows)
+    total = 0
+    for n, link in enumerate(used):
+        count = len(link.rssi_dbm)
+        design[n, 0] = -10.0 * math.log10(link.distance_m)
+        design[n, column[link.rx]] += 1.0
+        design[n, column[link.tx]] += 1.0
+        target[n] = math.fsum(link.rssi_dbm) / count - a_dbm
+        weight[n] = count
+        total += count
+    # Prior rows o_k = 0, weighted as one sample of 5 dB noise would be at offset_prior_db.
+    for k, ap in enumerate(aps):
+        design[len(used) + k, column[ap]] = 1.0
+        weight[len(used) + k] = (5.0 / offset_prior_db) ** 2
+    root = np.sqrt(weight)
+    solution, *_ = np.linalg.lstsq(design * root[:, None], target * root, rcond=None)
+    lam = float(solution[0])
+    offsets = {ap: float(solution[column[ap]]) for ap in aps}
+    squares = 0.0
+    for link in used:
+        model = a_dbm - 10.0 * lam * math.log10(link.distance_m)
+        model += offsets[link.rx] + offsets[link.tx]
+        squares += math.fsum((r - model) ** 2 for r in link.rssi_dbm)
+    dof = max(total - 1 - len(aps), 1)
+    return RoadRadioFit(lam, offsets, math.sqrt(squares / dof), len(used), total)
 
 
 def expected_lambda(

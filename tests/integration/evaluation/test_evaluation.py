@@ -111,7 +111,13 @@ def test_evaluation_outputs_and_claims(tmp_path: Path) -> None:
     assert set(summary["positioning"]) == {"clamped", "unclamped"}
     for tag in ("clamped", "unclamped"):
         methods = summary["positioning"][tag]
-        assert set(methods) == {"patent", "patent_fixed", "three_point", "least_squares"}
+        assert set(methods) == {
+            "patent",
+            "patent_fixed",
+            "three_point",
+            "least_squares",
+            "tracker",
+        }
         for figures in methods.values():
             assert 0.0 < figures["all_windows"]["availability"] <= 1.0
             assert figures["all_windows"]["mean"] > 0
@@ -120,7 +126,11 @@ def test_evaluation_outputs_and_claims(tmp_path: Path) -> None:
         assert claim["verdict"] in {"reproduced", "partly", "not reproduced"}
         assert math.isfinite(claim["measured"])
     rows = (tmp_path / "windows.csv").read_text().splitlines()
-    assert len(rows) == 1 + 2 * 4 * summary["windows"]
+    heard = [r for r in rows[1:] if ",tracker_predicted," not in r]
+    assert len(heard) == 2 * 5 * summary["windows"]
+    tracking = summary["tracking"]
+    assert tracking["availability_alive"] == 1.0
+    assert 0.0 < tracking["coverage_m2_le_1"] < tracking["coverage_m2_le_4"] <= 1.0
     # The per-case breakdown adds up to the windows.
     cases = summary["by_case"]["clamped"]["patent"]
     assert sum(c["windows"] for c in cases.values()) == summary["windows"]

@@ -15,6 +15,7 @@ from service.positioning import (
     expected_lambda,
     fit_a_and_lambda,
 )
+from service.positioning.calibration import Link, fit_road_radio
 
 A_DBM = -40.0
 # Reference A of a 20 m × 10 m subgrid: peers B (20 m), C (√500 m), D (10 m).
@@ -157,3 +158,74 @@ def test_joint_fit_rejections() -> None:
     assert rejected.lam == pytest.approx(-10.0 / (10 * math.log10(2.0)))
     assert rejected.reason is not None
     assert "outside the plausible range" in rejected.reason
+
+
+def _road_links(
+    lam: float,
+    offsets: dict[str, float],
+    sigma: float,
+    n: int,
+    seed: int,
+    floor: float | None = None,
+) -> list[Link]:
+    """Every ordered pair of six APs (two lines, 20 m spacing, 12 m apart) hears the other
+    ``n`` times: A − 10λ·log10(l) + o_rx + o_tx + N(0, σ²), censored below ``floor``."""
+    rng = random.Random(seed)
+    position = {f"L{i}": (20.0 * i, 0.0) for i in range(3)} | {
+        f"R{i}": (20.0 * i, 12.0) for i in range(3)
+    }
+    links = []
+    for rx, a in position.items():
+        for tx, b in position.items():
+            if rx == tx:
+                continue
+            d = math.dist(a, b)
+            mean = distance_to_rssi(d, A_DBM, lam) + offsets[rx] + offsets[tx]
+            samples = [mean + rng.gauss(0.0, sigma) for _ in range(n)]
+            if floor is not None:
+                samples = [r for r in samples if r >= floor]
+            links.append(Link(rx, tx, d, samples))
+    return links
+
+
+OFFSETS = {"L0": 1.5, "L1": -2.0, "L2": 0.5, "R0": -1.0, "R1": 2.5, "R2": -0.5}
+
+
+def test_road_radio_fit_recovers_lambda_offsets_and_sigma() -> None:
+    fit = fit_road_radio(A_DBM, _road_links(3.0, OFFSETS, 4.0, 400, 1), offset_prior_db=10.0)
+    assert fit is not None
+    assert fit.lam == pytest.approx(3.0, abs=0.05)
+    for ap, offset in OFFSETS.items():
+        assert fit.offsets_db[ap] == pytest.approx(offset, abs=0.4)
+    assert fit.sigma_db == pytest.approx(4.0, rel=0.05)
+    assert fit.links == 30
+    assert fit.samples == 30 * 400
+    # A floor far below every link changes nothing.
+    floored = fit_road_radio(
+        A_DBM, _road_links(3.0, OFFSETS, 4.0, 400, 1), offset_prior_db=10.0, floor_dbm=-200.0
+    )
+    assert floored == fit
+
+
+def test_road_radio_fit_leaves_out_links_censored_by_the_floor() -> None:
+    """At −95 dBm with σ = 6 dB the far links are half lost below the floor; fitted as
+    they are, what survives reads strong and pulls λ down. With the floor given, those
+    links are left out and λ comes back."""
+    links = _road_links(3.0, dict.fromkeys(OFFSETS, 0.0), 6.0, 400, 2, floor=-90.0)
+    naive = fit_road_radio(A_DBM, links)
+    aware = fit_road_radio(A_DBM, links, floor_dbm=-90.0)
+    assert naive is not None
+    assert aware is not None
+    assert aware.links < naive.links
+    assert abs(aware.lam - 3.0) < 0.1 < abs(naive.lam - 3.0)
+
+
+def test_road_radio_fit_refusals() -> None:
+    assert fit_road_radio(A_DBM, [Link("a", "b", 20.0, [-70.0] * 5)]) is None  # one link
+    few = [Link("a", "b", 20.0, [-70.0] * 2), Link("b", "a", 20.0, [-70.0] * 2)]
+    assert fit_road_radio(A_DBM, few) is None  # below min_samples
+    wild = [Link("a", "b", 20.0, [-30.0] * 5), Link("a", "c", 40.0, [-20.0] * 5)]
+    assert fit_road_radio(A_DBM, wild) is None  # λ < 1: outside the bounds
+    # Everything censored away: the fit gives up rather than guess.
+    faint = [Link("a", "b", 80.0, [-94.0] * 5), Link("a", "c", 90.0, [-94.5] * 5)]
+    assert fit_road_radio(A_DBM, faint, floor_dbm=-95.0) is None

@@ -1,0 +1,211 @@
+"""The engine's side of tracking: one particle tracker per road, fed window by window.
+
+Keeps which vehicles are alive (heard within ``track_idle_s``), builds each road's
+:class:`~service.positioning.tracking.RoadModel` from the registry and from calibration,
+and asks for a prediction for every alive vehicle that no AP heard in a closed window.
+
+Radio parameters: once the road's AP-to-AP samples allow it, the tracker uses
+:func:`~service.positioning.calibration.fit_road_radio` (λ without the Gaussian filter's
+bias, a gain offset per AP, and the shadowing σ of the residuals); before that, each AP's
+subgrid A and current λ and the configured σ.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from service.engine.registry import Registry
+from service.positioning.calibration import RoadRadioFit
+from service.positioning.tracking import (
+    ParticleTracker,
+    RoadModel,
+    TrackerConfig,
+    TrackEstimate,
+    WindowReading,
+)
+
+CORRIDOR_MARGIN_M = 30.0
+"""How far beyond the first and last APs a track may go along the road (m)."""
+
+
+@dataclass(slots=True)
+class _Alive:
+    road_id: str
+    last_heard: float
+    subgrid_id: str
+
+
+@dataclass(frozen=True, slots=True)
+class HeardWindow:
+    """One vehicle's closed window as the tracker needs it."""
+
+    road_id: str
+    subgrid_id: str
+    ts: float
+    ap_ids: tuple[str, ...]
+    mean_rssi: tuple[float, ...]
+    samples: tuple[int, ...]
+    hint: tuple[float, float] | None
+
+
+class RoadTrackers:
+    """Particle trackers of every road, with the radio parameters calibration gives."""
+
+    def __init__(self, registry: Registry, config: TrackerConfig, sigma_db: float) -> None:
+        self.config = config
+        self.default_sigma_db = sigma_db
+        self._radio: dict[str, RoadRadioFit] = {}
+        self._trackers: dict[str, ParticleTracker] = {}
+        self._ap_index: dict[str, dict[str, int]] = {}
+        self._alive: dict[str, _Alive] = {}
+        self._dirty = False
+        self._sensitivity: float | None = None
+        self.registry = registry
+        self.set_registry(registry)
+
+    def set_registry(self, registry: Registry) -> None:
+        """Rebuild the road models; tracks and learnt detection models carry over."""
+        self.registry = registry
+        self._dirty = False
+        for road in registry.roads:
+            model, index = self._road_model(registry, road.road_id)
+            if model is None:
+                continue
+            tracker = self._trackers.get(road.road_id)
+            if tracker is None:
+                # One random stream per road, in registry order: deterministic.
+                config = replace(self.config, seed=self.config.seed + len(self._trackers))
+                self._trackers[road.road_id] = ParticleTracker(model, config)
+            else:
+                tracker.set_road(model)
+            self._ap_index[road.road_id] = index
+
+    def calibrated(self, road_id: str, fit: RoadRadioFit) -> None:
+        """Take a road's fitted radio parameters; the road model is rebuilt once, before
+        the next step."""
+        self._radio[road_id] = fit
+        self._dirty = True
+
+    def set_sensitivity(self, floor_dbm: float) -> None:
+        """The weakest RSSI seen so far (dBm): the radios' reporting floor, from the data."""
+        if math.isfinite(floor_dbm) and floor_dbm != self._sensitivity:
+            self._sensitivity = floor_dbm
+            self._dirty = True
+
+    def last_subgrid(self, key: str) -> str | None:
+        """The subgrid a vehicle was last heard in, if it is alive."""
+        alive = self._alive.get(key)
+        return None if alive is None else alive.subgrid_id
+
+    def _road_model(
+        self, registry: Registry, road_id: str
+    ) -> tuple[RoadModel | None, dict[str, int]]:
+        road = next(r for r in registry.roads if r.road_id == road_id)
+        aps = [ap for ap in registry.aps if ap.road_id == road_id]
+        subgrids = [sg for sg in registry.subgrids if sg.road_id == road_id]
+        if not aps or not subgrids:
+            return None, {}
+        index = {ap.ap_id: n for n, ap in enumerate(aps)}
+        a_sum = np.zeros(len(aps))
+        lam_sum = np.zeros(len(aps))
+        count = np.zeros(len(aps))
+        for sg in subgrids:
+            for ap_id in sg.ap_ids:
+                i = index[ap_id]
+                a_sum[i] += sg.a_dbm
+                lam_sum[i] += sg.lambda_current or sg.lambda0
+                count[i] += 1
+        # An AP in no subgrid takes the road's average A and λ.
+        safe = np.where(count > 0, count, 1.0)
+        a_dbm = np.where(count > 0, a_sum / safe, a_sum.sum() / count.sum())
+        lam = np.where(count > 0, lam_sum / safe, lam_sum.sum() / count.sum())
+        sigma = np.full(len(aps), self.default_sigma_db)
+        fit = self._radio.get(road_id)
+        if fit is not None:
+            lam = np.full(len(aps), fit.lam)
+            a_dbm = a_dbm + np.array([fit.offsets_db.get(ap.ap_id, 0.0) for ap in aps])
+            sigma = np.full(len(aps), fit.sigma_db)
+        u = (math.cos(road.heading_rad), math.sin(road.heading_rad))
+        ap_s = np.empty(len(aps))
+        ap_t = np.empty(len(aps))
+        for n, ap in enumerate(aps):
+            s, t = road.to_road(ap.x, ap.y)
+            ap_s[n], ap_t[n] = s, t
+        model = RoadModel(
+            origin=(road.origin_x, road.origin_y),
+            u=u,
+            ap_s=ap_s,
+            ap_t=ap_t,
+            a_dbm=a_dbm,
+            lam=lam,
+            sigma_db=sigma,
+            s_min=float(ap_s.min()) - CORRIDOR_MARGIN_M,
+            s_max=float(ap_s.max()) + CORRIDOR_MARGIN_M,
+            t_min=float(ap_t.min()),
+            t_max=float(ap_t.max()),
+            sensitivity_dbm=self._sensitivity,
+        )
+        return model, index
+
+    def step(self, heard: dict[str, HeardWindow]) -> dict[str, TrackEstimate]:
+        """Weigh the heard windows of many vehicles (one window index); per road a batch."""
+        if self._dirty:
+            self.set_registry(self.registry)
+        by_road: dict[str, dict[str, WindowReading]] = {}
+        for key, window in heard.items():
+            tracker = self._trackers.get(window.road_id)
+            if tracker is None:
+                continue
+            alive = self._alive.get(key)
+            if alive is not None and alive.road_id != window.road_id:
+                # Moved to another road: start afresh there.
+                self._trackers[alive.road_id].forget(key)
+            index = self._ap_index[window.road_id]
+            aps = [a for a in window.ap_ids if a in index]
+            positions = [n for n, a in enumerate(window.ap_ids) if a in index]
+            by_road.setdefault(window.road_id, {})[key] = WindowReading(
+                ts=window.ts,
+                ap_index=[index[a] for a in aps],
+                rssi_dbm=[window.mean_rssi[n] for n in positions],
+                samples=[window.samples[n] for n in positions],
+                hint=window.hint,
+            )
+            self._alive[key] = _Alive(window.road_id, window.ts, window.subgrid_id)
+        estimates: dict[str, TrackEstimate] = {}
+        for road_id, windows in by_road.items():
+            estimates.update(self._trackers[road_id].step(windows))
+        return estimates
+
+    def predict_silent(
+        self, ts: float, heard: set[str]
+    ) -> dict[str, tuple[str, str, TrackEstimate]]:
+        """Predictions at ``ts`` for alive vehicles not heard in this window.
+
+        Returns per vehicle its road, last subgrid and the predicted estimate.
+        """
+        if self._dirty:
+            self.set_registry(self.registry)
+        by_road: dict[str, dict[str, WindowReading]] = {}
+        for key, alive in self._alive.items():
+            if key in heard or ts <= alive.last_heard:
+                continue
+            by_road.setdefault(alive.road_id, {})[key] = WindowReading(ts, [], [], [])
+        out: dict[str, tuple[str, str, TrackEstimate]] = {}
+        for road_id, windows in by_road.items():
+            for key, estimate in self._trackers[road_id].step(windows).items():
+                out[key] = (road_id, self._alive[key].subgrid_id, estimate)
+        return out
+
+    def prune(self, horizon: float) -> int:
+        """Forget vehicles last heard before ``horizon`` (s); return how many."""
+        stale = [key for key, alive in self._alive.items() if alive.last_heard < horizon]
+        for key in stale:
+            alive = self._alive.pop(key)
+            self._trackers[alive.road_id].forget(key)
+        return len(stale)
+
+    def __len__(self) -> int:
+        return len(self._alive)
