@@ -1,0 +1,2454 @@
+openapi: 3.1.0
+info:
+  title: RSSI road positioning centre
+  description: |
+    Locates slow road vehicles from the Wi-Fi probe RSSI heard by roadside APs (the method of
+    CN109375168A). Keeps the road registry, recalibrates the path-loss exponent λ per subgrid
+    on a timer, and serves fixes and their history.
+
+    Authentication: `Authorization: Bearer <token>` or `?token=<token>`. Write endpoints need
+    a write token whenever any token is configured; reads need a read or write token whenever
+    a read token is configured. Errors are `{"detail": "..."}`.
+  version: 0.1.0
+paths:
+  /v1/roads:
+    get:
+      tags:
+      - registry
+      summary: List Roads
+      description: Every road, by id.
+      operationId: list_roads
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                items:
+                  $ref: '#/components/schemas/RoadOut'
+                type: array
+                title: Response List Roads
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+      security:
+      - bearer: []
+      - token: []
+    post:
+      tags:
+      - registry
+      summary: Create Road
+      description: Register a road (409 if its id is taken).
+      operationId: create_road
+      requestBody:
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/RoadCreate'
+        required: true
+      responses:
+        '201':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/RoadOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '403':
+          description: The token may not do this (a read token on a write endpoint).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '409':
+          description: Conflicts with what is registered.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+      security:
+      - bearer: []
+      - token: []
+  /v1/roads/{road_id}:
+    get:
+      tags:
+      - registry
+      summary: Get Road
+      description: One road.
+      operationId: get_road
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: road_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Road Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/RoadOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+    patch:
+      tags:
+      - registry
+      summary: Update Road
+      description: Change a road's name, origin or heading.
+      operationId: update_road
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: road_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Road Id
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/RoadUpdate'
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/RoadOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '403':
+          description: The token may not do this (a read token on a write endpoint).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '409':
+          description: Conflicts with what is registered.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+    delete:
+      tags:
+      - registry
+      summary: Delete Road
+      description: Delete a road; 409 while it has APs or subgrids, unless ``cascade`` is set.
+      operationId: delete_road
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: road_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Road Id
+      - name: cascade
+        in: query
+        required: false
+        schema:
+          type: boolean
+          description: Also delete the road's APs and subgrids (and their calibrations).
+          default: false
+          title: Cascade
+        description: Also delete the road's APs and subgrids (and their calibrations).
+      responses:
+        '204':
+          description: Successful Response
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '403':
+          description: The token may not do this (a read token on a write endpoint).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '409':
+          description: Conflicts with what is registered.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+  /v1/roads/{road_id}/layout:
+    post:
+      tags:
+      - registry
+      summary: Generate Road Layout
+      description: |-
+        Generate a road's APs and subgrids from spacing, count and width (see the body).
+
+        409 when the road already has APs or subgrids (unless ``replace``), or when a
+        generated id or MAC is taken by another road.
+      operationId: generate_road_layout
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: road_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Road Id
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/LayoutRequest'
+      responses:
+        '201':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/LayoutOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '403':
+          description: The token may not do this (a read token on a write endpoint).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '409':
+          description: Conflicts with what is registered.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+  /v1/aps:
+    get:
+      tags:
+      - registry
+      summary: List Aps
+      description: Every AP (of one road), by road and id.
+      operationId: list_aps
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: road_id
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: Only those of this road.
+          title: Road Id
+        description: Only those of this road.
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                type: array
+                items:
+                  $ref: '#/components/schemas/APOut'
+                title: Response List Aps
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+    post:
+      tags:
+      - registry
+      summary: Create Ap
+      description: Register an AP (409 if its id or MAC is taken).
+      operationId: create_ap
+      security:
+      - bearer: []
+      - token: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/APCreate'
+      responses:
+        '201':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/APOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '403':
+          description: The token may not do this (a read token on a write endpoint).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '409':
+          description: Conflicts with what is registered.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+  /v1/aps/{ap_id}:
+    get:
+      tags:
+      - registry
+      summary: Get Ap
+      description: One AP.
+      operationId: get_ap
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: ap_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Ap Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/APOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+    patch:
+      tags:
+      - registry
+      summary: Update Ap
+      description: 'Change an AP: a new MAC, another road, or a new position (a moved AP).'
+      operationId: update_ap
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: ap_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Ap Id
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/APUpdate'
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/APOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '403':
+          description: The token may not do this (a read token on a write endpoint).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '409':
+          description: Conflicts with what is registered.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+    delete:
+      tags:
+      - registry
+      summary: Delete Ap
+      description: Delete an AP; 409 while a subgrid uses it.
+      operationId: delete_ap
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: ap_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Ap Id
+      responses:
+        '204':
+          description: Successful Response
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '403':
+          description: The token may not do this (a read token on a write endpoint).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '409':
+          description: Conflicts with what is registered.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+  /v1/subgrids:
+    get:
+      tags:
+      - registry
+      summary: List Subgrids
+      description: Every subgrid (of one road), in road order.
+      operationId: list_subgrids
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: road_id
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: Only those of this road.
+          title: Road Id
+        description: Only those of this road.
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                type: array
+                items:
+                  $ref: '#/components/schemas/SubgridOut'
+                title: Response List Subgrids
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+    post:
+      tags:
+      - registry
+      summary: Create Subgrid
+      description: Register a subgrid of four registered APs of one road (422 for a bad quadrilateral).
+      operationId: create_subgrid
+      security:
+      - bearer: []
+      - token: []
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/SubgridCreate'
+      responses:
+        '201':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/SubgridOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '403':
+          description: The token may not do this (a read token on a write endpoint).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '409':
+          description: Conflicts with what is registered.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+  /v1/subgrids/{subgrid_id}:
+    get:
+      tags:
+      - registry
+      summary: Get Subgrid
+      description: One subgrid, with the λ stored and the λ in force.
+      operationId: get_subgrid
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: subgrid_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Subgrid Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/SubgridOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+    patch:
+      tags:
+      - registry
+      summary: Update Subgrid
+      description: Change a subgrid; a new λ0 clears the stored λ, so calibration restarts from it.
+      operationId: update_subgrid
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: subgrid_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Subgrid Id
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: '#/components/schemas/SubgridUpdate'
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/SubgridOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '403':
+          description: The token may not do this (a read token on a write endpoint).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '409':
+          description: Conflicts with what is registered.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+    delete:
+      tags:
+      - registry
+      summary: Delete Subgrid
+      description: Delete a subgrid and its calibration history.
+      operationId: delete_subgrid
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: subgrid_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Subgrid Id
+      responses:
+        '204':
+          description: Successful Response
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '403':
+          description: The token may not do this (a read token on a write endpoint).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '409':
+          description: Conflicts with what is registered.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+  /v1/subgrids/{subgrid_id}/calibrations:
+    get:
+      tags:
+      - calibration
+      summary: List Calibrations
+      description: A subgrid's calibration attempts, accepted or not, newest first.
+      operationId: list_calibrations
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: subgrid_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Subgrid Id
+      - name: from
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: number
+          - type: 'null'
+          description: From this time (s since the epoch).
+          title: From
+        description: From this time (s since the epoch).
+      - name: to
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: number
+          - type: 'null'
+          description: Up to this time (s since the epoch).
+          title: To
+        description: Up to this time (s since the epoch).
+      - name: limit
+        in: query
+        required: false
+        schema:
+          type: integer
+          maximum: 10000
+          minimum: 1
+          description: At most this many.
+          default: 100
+          title: Limit
+        description: At most this many.
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/CalibrationList'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+  /v1/subgrids/{subgrid_id}/calibrate:
+    post:
+      tags:
+      - calibration
+      summary: Calibrate Subgrid
+      description: |-
+        Calibrate a subgrid now from the AP-to-AP samples of the calibration window.
+
+        The attempt is stored whether it is accepted or not; an accepted λ is in force at once.
+        409 when the subgrid is registered but on a road this centre does not position.
+      operationId: calibrate_subgrid
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: subgrid_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Subgrid Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/CalibrationOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '403':
+          description: The token may not do this (a read token on a write endpoint).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '409':
+          description: Conflicts with what is registered.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+  /v1/vehicles:
+    get:
+      tags:
+      - vehicles
+      summary: List Vehicles
+      description: The latest fix of every vehicle seen recently, by MAC.
+      operationId: list_vehicles
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: within_s
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: number
+            exclusiveMinimum: 0.0
+          - type: 'null'
+          description: 'Seen in the last this many seconds (default: the centre''s setting).'
+          title: Within S
+        description: 'Seen in the last this many seconds (default: the centre''s setting).'
+      - name: road_id
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: Only vehicles on this road.
+          title: Road Id
+        description: Only vehicles on this road.
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/VehicleList'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+  /v1/vehicles/{mac}:
+    get:
+      tags:
+      - vehicles
+      summary: Get Vehicle
+      description: 'A vehicle''s latest fix: the live one, else the newest in the history.'
+      operationId: get_vehicle
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: mac
+        in: path
+        required: true
+        schema:
+          type: string
+          maxLength: 32
+          description: Vehicle MAC (or pseudonym), any common notation.
+          title: Mac
+        description: Vehicle MAC (or pseudonym), any common notation.
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/FixOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '404':
+          description: No such id.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+  /v1/vehicles/{mac}/track:
+    get:
+      tags:
+      - vehicles
+      summary: Get Vehicle Track
+      description: |-
+        A vehicle's fixes from the history, oldest first (history trails the live stream by
+        up to the history flush interval).
+      operationId: get_vehicle_track
+      security:
+      - bearer: []
+      - token: []
+      parameters:
+      - name: mac
+        in: path
+        required: true
+        schema:
+          type: string
+          maxLength: 32
+          description: Vehicle MAC (or pseudonym), any common notation.
+          title: Mac
+        description: Vehicle MAC (or pseudonym), any common notation.
+      - name: from
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: number
+          - type: 'null'
+          description: From this time (s since the epoch).
+          title: From
+        description: From this time (s since the epoch).
+      - name: to
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: number
+          - type: 'null'
+          description: Up to this time (s since the epoch).
+          title: To
+        description: Up to this time (s since the epoch).
+      - name: limit
+        in: query
+        required: false
+        schema:
+          type: integer
+          maximum: 10000
+          minimum: 1
+          description: At most this many fixes.
+          default: 1000
+          title: Limit
+        description: At most this many fixes.
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/TrackOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: The database is unavailable.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+  /v1/observations:
+    post:
+      tags:
+      - ingest
+      summary: Post Observations
+      description: |-
+        Ingest one observation batch, for agents that cannot run zenoh.
+
+        422 when the batch is unusable as a whole (bad JSON or schema, an unknown AP) or none
+        of its observations is valid; otherwise 200 with the rejects counted by cause (the
+        good observations are kept). A batch seen before gets 200 with ``duplicate``.
+      operationId: post_observations
+      requestBody:
+        description: One observation batch in the wire schema (ap_agent/wire.py), validated exactly as
+          on zenoh.
+        content:
+          application/json:
+            schema:
+              properties:
+                v:
+                  type: integer
+                  const: 1
+                  title: V
+                  description: Schema version.
+                  default: 1
+                ap_id:
+                  type: string
+                  pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+                  title: Ap Id
+                  description: The AP that heard these.
+                boot:
+                  type: integer
+                  minimum: 0.0
+                  title: Boot
+                  description: 'Id of this run of the agent: its start time in ns.'
+                seq:
+                  type: integer
+                  minimum: 0.0
+                  title: Seq
+                  description: Batch counter, 0 at each boot.
+                sent_at:
+                  type: number
+                  title: Sent At
+                  description: Publication time, seconds since the epoch.
+                obs:
+                  items:
+                    properties:
+                      mac:
+                        type: string
+                        title: Mac
+                        description: Transmitter MAC, lower-case colon form.
+                      rssi:
+                        type: number
+                        maximum: 0.0
+                        minimum: -120.0
+                        title: Rssi
+                        description: Signal strength, dBm, finite, in [-120, 0].
+                      ts:
+                        type: number
+                        title: Ts
+                        description: AP capture time, seconds since the epoch.
+                    additionalProperties: false
+                    type: object
+                    required:
+                    - mac
+                    - rssi
+                    - ts
+                    title: Observation
+                    description: 'One frame heard: transmitter MAC, signal strength and the AP''s capture
+                      time.'
+                  type: array
+                  title: Obs
+                  description: The observations, any order.
+              additionalProperties: false
+              type: object
+              required:
+              - ap_id
+              - boot
+              - seq
+              - sent_at
+              - obs
+              title: ObservationBatch
+              description: What one agent heard in one batch period (DESIGN.md).
+        required: true
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/IngestOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '403':
+          description: The token may not do this (a read token on a write endpoint).
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '413':
+          description: Request body too large.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '422':
+          description: Invalid input; the detail names the field.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+      security:
+      - bearer: []
+      - token: []
+  /v1/health:
+    get:
+      tags:
+      - health
+      summary: Get Health
+      description: |-
+        Database reachability, engine lag, ingest, calibration and history counters.
+
+        200 when the database answers and windows close on time, else 503 with the same body.
+      operationId: get_health
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HealthOut'
+        '401':
+          description: Missing or invalid API token.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorOut'
+        '503':
+          description: 'Degraded: the same body, status degraded.'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HealthOut'
+      security:
+      - bearer: []
+      - token: []
+components:
+  schemas:
+    APCreate:
+      properties:
+        id:
+          type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          title: Id
+          description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+          examples:
+          - L-0003
+        mac:
+          type: string
+          title: Mac
+          description: MAC address, served in lower-case colon form.
+          examples:
+          - 0a:1b:9e:4c:00:03
+        road_id:
+          type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          title: Road Id
+          description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+          examples:
+          - L-0003
+        x:
+          type: number
+          maximum: 10000000.0
+          minimum: -10000000.0
+          title: X
+          description: Site-frame coordinate (m).
+        y:
+          type: number
+          maximum: 10000000.0
+          minimum: -10000000.0
+          title: Y
+          description: Site-frame coordinate (m).
+      additionalProperties: false
+      type: object
+      required:
+      - id
+      - mac
+      - road_id
+      - x
+      - y
+      title: APCreate
+      description: An access point at its surveyed position.
+    APOut:
+      properties:
+        id:
+          type: string
+          title: Id
+        mac:
+          type: string
+          title: Mac
+        road_id:
+          type: string
+          title: Road Id
+        x:
+          type: number
+          title: X
+        y:
+          type: number
+          title: Y
+      type: object
+      required:
+      - id
+      - mac
+      - road_id
+      - x
+      - y
+      title: APOut
+    APReadingOut:
+      properties:
+        ap_id:
+          type: string
+          title: Ap Id
+        rssi:
+          type: number
+          title: Rssi
+          description: Filtered RSSI of the window (dBm).
+        distance:
+          type: number
+          title: Distance
+          description: Ranged distance (m).
+        samples:
+          type: integer
+          title: Samples
+      type: object
+      required:
+      - ap_id
+      - rssi
+      - distance
+      - samples
+      title: APReadingOut
+    APUpdate:
+      properties:
+        mac:
+          anyOf:
+          - type: string
+            description: MAC address, served in lower-case colon form.
+            examples:
+            - 0a:1b:9e:4c:00:03
+          - type: 'null'
+          title: Mac
+        road_id:
+          anyOf:
+          - type: string
+            pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+            description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+            examples:
+            - L-0003
+          - type: 'null'
+          title: Road Id
+        x:
+          anyOf:
+          - type: number
+            maximum: 10000000.0
+            minimum: -10000000.0
+            description: Site-frame coordinate (m).
+          - type: 'null'
+          title: X
+        y:
+          anyOf:
+          - type: number
+            maximum: 10000000.0
+            minimum: -10000000.0
+            description: Site-frame coordinate (m).
+          - type: 'null'
+          title: Y
+      additionalProperties: false
+      type: object
+      title: APUpdate
+      description: 'Fields to change (a moved AP: new ``x``, ``y``); absent fields keep their value.'
+    CalibrationHealth:
+      properties:
+        accepted:
+          type: integer
+          title: Accepted
+        rejected:
+          type: integer
+          title: Rejected
+        persisted:
+          type: integer
+          title: Persisted
+        pending:
+          type: integer
+          title: Pending
+        dropped:
+          type: integer
+          title: Dropped
+      type: object
+      required:
+      - accepted
+      - rejected
+      - persisted
+      - pending
+      - dropped
+      title: CalibrationHealth
+    CalibrationList:
+      properties:
+        subgrid_id:
+          type: string
+          title: Subgrid Id
+        calibrations:
+          items:
+            $ref: '#/components/schemas/CalibrationOut'
+          type: array
+          title: Calibrations
+          description: Newest first.
+      type: object
+      required:
+      - subgrid_id
+      - calibrations
+      title: CalibrationList
+    CalibrationOut:
+      properties:
+        id:
+          type: integer
+          title: Id
+        subgrid_id:
+          type: string
+          title: Subgrid Id
+        at:
+          type: number
+          title: At
+          description: When (s since the epoch).
+        trigger:
+          type: string
+          enum:
+          - timer
+          - manual
+          title: Trigger
+          description: What started it.
+        accepted:
+          type: boolean
+          title: Accepted
+        lambda:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Lambda
+          description: 'λ computed (null: no peer qualified).'
+        lambda_in_force:
+          type: number
+          title: Lambda In Force
+          description: λ ranging uses after the attempt.
+        a_dbm:
+          type: number
+          title: A Dbm
+        reference:
+          type: string
+          title: Reference
+        reason:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Reason
+          description: Why it was rejected.
+        peers:
+          additionalProperties:
+            $ref: '#/components/schemas/PeerOut'
+          type: object
+          title: Peers
+      type: object
+      required:
+      - id
+      - subgrid_id
+      - at
+      - trigger
+      - accepted
+      - lambda
+      - lambda_in_force
+      - a_dbm
+      - reference
+      - reason
+      - peers
+      title: CalibrationOut
+      description: One calibration attempt, accepted or not.
+    DatabaseHealth:
+      properties:
+        ok:
+          type: boolean
+          title: Ok
+        backend:
+          type: string
+          title: Backend
+        latency_ms:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Latency Ms
+        error:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Error
+      type: object
+      required:
+      - ok
+      - backend
+      - latency_ms
+      - error
+      title: DatabaseHealth
+    EngineHealth:
+      properties:
+        ok:
+          type: boolean
+          title: Ok
+        lag_s:
+          type: number
+          title: Lag S
+          description: Time since windows were last closed (s).
+        method:
+          type: string
+          title: Method
+        open_windows:
+          type: integer
+          title: Open Windows
+        tracks:
+          type: integer
+          title: Tracks
+        roads:
+          type: integer
+          title: Roads
+        aps:
+          type: integer
+          title: Aps
+        subgrids:
+          type: integer
+          title: Subgrids
+        windows_closed:
+          type: integer
+          title: Windows Closed
+      type: object
+      required:
+      - ok
+      - lag_s
+      - method
+      - open_windows
+      - tracks
+      - roads
+      - aps
+      - subgrids
+      - windows_closed
+      title: EngineHealth
+    ErrorOut:
+      properties:
+        detail:
+          type: string
+          title: Detail
+      type: object
+      required:
+      - detail
+      title: ErrorOut
+      description: 'Every error: what went wrong, naming the field where one is at fault.'
+    FixOut:
+      properties:
+        mac:
+          type: string
+          title: Mac
+          description: Vehicle MAC, or its pseudonym.
+        ts:
+          type: number
+          title: Ts
+          description: Mean capture time of the window (s).
+        x:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: X
+        y:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Y
+        road_id:
+          type: string
+          title: Road Id
+        subgrid_id:
+          type: string
+          title: Subgrid Id
+        s:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: S
+          description: Along the road from its origin (m).
+        t:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: T
+          description: Left of the road's heading (m).
+        k:
+          type: integer
+          title: K
+          description: APs of the subgrid that heard the vehicle.
+        case:
+          type: string
+          title: Case
+          description: Fusion case, e.g. k4, k3_s0, k2_opp_intersect.
+        method:
+          type: string
+          title: Method
+        aps:
+          additionalProperties:
+            $ref: '#/components/schemas/APReadingOut'
+          type: object
+          title: Aps
+          description: Readings by label A-D.
+        lambda:
+          type: number
+          title: Lambda
+          description: λ used.
+        A:
+          type: number
+          title: A
+          description: A used (dBm).
+      type: object
+      required:
+      - mac
+      - ts
+      - x
+      - y
+      - road_id
+      - subgrid_id
+      - s
+      - t
+      - k
+      - case
+      - method
+      - aps
+      - lambda
+      - A
+      title: FixOut
+      description: One fix (DESIGN.md); ``x``, ``y``, ``s``, ``t`` are null when unresolved.
+    HealthOut:
+      properties:
+        status:
+          type: string
+          enum:
+          - ok
+          - degraded
+          title: Status
+          description: 'ok: database reachable and windows closing on time (HTTP 200).'
+        time:
+          type: number
+          title: Time
+        uptime_s:
+          type: number
+          title: Uptime S
+        database:
+          $ref: '#/components/schemas/DatabaseHealth'
+        engine:
+          $ref: '#/components/schemas/EngineHealth'
+        ingest:
+          $ref: '#/components/schemas/IngestHealth'
+        calibrations:
+          $ref: '#/components/schemas/CalibrationHealth'
+        history:
+          $ref: '#/components/schemas/HistoryHealth'
+      type: object
+      required:
+      - status
+      - time
+      - uptime_s
+      - database
+      - engine
+      - ingest
+      - calibrations
+      - history
+      title: HealthOut
+    HistoryHealth:
+      properties:
+        buffered:
+          type: integer
+          title: Buffered
+        capacity:
+          type: integer
+          title: Capacity
+        written:
+          type: integer
+          title: Written
+        dropped:
+          type: integer
+          title: Dropped
+        failing:
+          type: boolean
+          title: Failing
+        error:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Error
+      type: object
+      required:
+      - buffered
+      - capacity
+      - written
+      - dropped
+      - failing
+      - error
+      title: HistoryHealth
+    IngestHealth:
+      properties:
+        batches:
+          type: integer
+          title: Batches
+        observations:
+          type: integer
+          title: Observations
+        rejected:
+          additionalProperties:
+            type: integer
+          type: object
+          title: Rejected
+          description: 'Rejects by cause: batches for batch causes, else observations.'
+        sequence_gaps:
+          type: integer
+          title: Sequence Gaps
+        sequence_recovered:
+          type: integer
+          title: Sequence Recovered
+      type: object
+      required:
+      - batches
+      - observations
+      - rejected
+      - sequence_gaps
+      - sequence_recovered
+      title: IngestHealth
+    IngestOut:
+      properties:
+        ap_id:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Ap Id
+        accepted:
+          type: integer
+          title: Accepted
+          description: Observations the engine took.
+        rejected:
+          additionalProperties:
+            type: integer
+          type: object
+          title: Rejected
+          description: Rejected observations by cause.
+        duplicate:
+          type: boolean
+          title: Duplicate
+          description: The batch had been received before.
+        errors:
+          items:
+            type: string
+          type: array
+          title: Errors
+          description: Why observations were rejected (first 20).
+      type: object
+      required:
+      - ap_id
+      - accepted
+      - rejected
+      - duplicate
+      - errors
+      title: IngestOut
+      description: What became of a posted batch.
+    LayoutOut:
+      properties:
+        road:
+          $ref: '#/components/schemas/RoadOut'
+        aps:
+          items:
+            $ref: '#/components/schemas/APOut'
+          type: array
+          title: Aps
+        subgrids:
+          items:
+            $ref: '#/components/schemas/SubgridOut'
+          type: array
+          title: Subgrids
+      type: object
+      required:
+      - road
+      - aps
+      - subgrids
+      title: LayoutOut
+    LayoutRequest:
+      properties:
+        spacing_m:
+          type: number
+          maximum: 10000.0
+          exclusiveMinimum: 0.0
+          title: Spacing M
+          description: AP spacing (m).
+        count:
+          type: integer
+          maximum: 10000.0
+          minimum: 2.0
+          title: Count
+          description: APs per line.
+        width_m:
+          type: number
+          maximum: 1000.0
+          minimum: -1000.0
+          title: Width M
+          description: 'Distance from the first line to the second (m): positive to the left of the heading,
+            negative to the right; not 0.'
+        a_dbm:
+          type: number
+          maximum: 20.0
+          minimum: -120.0
+          title: A Dbm
+          description: 'A: RSSI at 1 m (dBm).'
+          examples:
+          - -40.0
+        lambda0:
+          type: number
+          maximum: 10.0
+          exclusiveMinimum: 0.0
+          title: Lambda0
+          description: 'λ0: configured path-loss exponent, used until a calibration is accepted.'
+          examples:
+          - 2.7
+        reference:
+          type: string
+          enum:
+          - A
+          - B
+          - C
+          - D
+          title: Reference
+          description: Label of the calibration's reference AP.
+          default: A
+        mac_prefix:
+          anyOf:
+          - type: string
+            pattern: ^[0-9A-Fa-f]{2}(:[0-9A-Fa-f]{2}){2}$
+          - type: 'null'
+          title: Mac Prefix
+          description: First three octets of every AP MAC (colon form).
+        line_names:
+          prefixItems:
+          - type: string
+            pattern: ^[A-Za-z]$
+          - type: string
+            pattern: ^[A-Za-z]$
+          type: array
+          maxItems: 2
+          minItems: 2
+          title: Line Names
+          description: 'One letter per line: the A/B line first.'
+          default:
+          - L
+          - R
+        ap_id_template:
+          type: string
+          maxLength: 100
+          title: Ap Id Template
+          description: Id of AP n of a line.
+          default: '{road}-{line}-{n:03d}'
+        subgrid_id_template:
+          type: string
+          maxLength: 100
+          title: Subgrid Id Template
+          description: Id of subgrid n.
+          default: '{road}-S-{n:03d}'
+        replace:
+          type: boolean
+          title: Replace
+          description: Delete the road's APs and subgrids (and their calibrations) first; without it a
+            road that has any gets 409.
+          default: false
+      additionalProperties: false
+      type: object
+      required:
+      - spacing_m
+      - count
+      - width_m
+      - a_dbm
+      - lambda0
+      title: LayoutRequest
+      description: |-
+        A road's regular layout: ``count`` APs on each of two parallel lines, ``spacing_m``
+        apart, from the road's origin along its heading, and the ``count − 1`` subgrids of
+        consecutive pairs (subgrid n = line-1 APs n, n+1 as A, B; line-2 APs n+1, n as C, D).
+
+        Ids come from the templates, whose only placeholders are ``{road}``, ``{line}`` and
+        ``{n}`` (``{n:03d}``: zero-padded to 3 digits). MACs are
+        ``{mac_prefix}:LL:ii:ii`` with ``LL`` the ASCII code of the line name and ``ii:ii``
+        the index along the line; the default prefix is ``0a:hh:hh``, ``hh:hh`` the first two
+        bytes of the BLAKE2b hash of the road id.
+    PeerOut:
+      properties:
+        ap_id:
+          type: string
+          title: Ap Id
+        samples:
+          type: integer
+          title: Samples
+          description: Samples the reference heard from this peer.
+        t_bar:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: T Bar
+          description: 'T̄: filtered RSSI (dBm) when the peer was used.'
+        lambda:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Lambda
+          description: λ of this peer when it was used.
+      type: object
+      required:
+      - ap_id
+      - samples
+      - t_bar
+      - lambda
+      title: PeerOut
+    RoadCreate:
+      properties:
+        id:
+          type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          title: Id
+          description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+          examples:
+          - L-0003
+        name:
+          type: string
+          maxLength: 200
+          title: Name
+          description: Human-readable name.
+          default: ''
+        origin_x:
+          type: number
+          maximum: 10000000.0
+          minimum: -10000000.0
+          title: Origin X
+          description: Site-frame coordinate (m).
+          default: 0.0
+        origin_y:
+          type: number
+          maximum: 10000000.0
+          minimum: -10000000.0
+          title: Origin Y
+          description: Site-frame coordinate (m).
+          default: 0.0
+        heading_deg:
+          type: number
+          maximum: 360.0
+          minimum: -360.0
+          title: Heading Deg
+          description: Travel direction, degrees counter-clockwise from site +x.
+          default: 0.0
+      additionalProperties: false
+      type: object
+      required:
+      - id
+      title: RoadCreate
+      description: |-
+        A straight road. Road-frame ``s`` runs along the heading from the origin, ``t`` to
+        its left (m).
+    RoadOut:
+      properties:
+        id:
+          type: string
+          title: Id
+        name:
+          type: string
+          title: Name
+        origin_x:
+          type: number
+          title: Origin X
+        origin_y:
+          type: number
+          title: Origin Y
+        heading_deg:
+          type: number
+          title: Heading Deg
+      type: object
+      required:
+      - id
+      - name
+      - origin_x
+      - origin_y
+      - heading_deg
+      title: RoadOut
+    RoadUpdate:
+      properties:
+        name:
+          anyOf:
+          - type: string
+            maxLength: 200
+          - type: 'null'
+          title: Name
+        origin_x:
+          anyOf:
+          - type: number
+            maximum: 10000000.0
+            minimum: -10000000.0
+            description: Site-frame coordinate (m).
+          - type: 'null'
+          title: Origin X
+        origin_y:
+          anyOf:
+          - type: number
+            maximum: 10000000.0
+            minimum: -10000000.0
+            description: Site-frame coordinate (m).
+          - type: 'null'
+          title: Origin Y
+        heading_deg:
+          anyOf:
+          - type: number
+            maximum: 360.0
+            minimum: -360.0
+            description: Travel direction, degrees counter-clockwise from site +x.
+          - type: 'null'
+          title: Heading Deg
+      additionalProperties: false
+      type: object
+      title: RoadUpdate
+      description: Fields to change; absent fields keep their value.
+    SubgridCreate:
+      properties:
+        id:
+          type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          title: Id
+          description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+          examples:
+          - L-0003
+        road_id:
+          type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          title: Road Id
+          description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+          examples:
+          - L-0003
+        ap_ids:
+          prefixItems:
+          - type: string
+            pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+            description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+            examples:
+            - L-0003
+          - type: string
+            pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+            description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+            examples:
+            - L-0003
+          - type: string
+            pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+            description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+            examples:
+            - L-0003
+          - type: string
+            pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+            description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+            examples:
+            - L-0003
+          type: array
+          maxItems: 4
+          minItems: 4
+          title: Ap Ids
+          description: The subgrid's four APs in A, B, C, D order (ALGORITHM.md).
+        a_dbm:
+          type: number
+          maximum: 20.0
+          minimum: -120.0
+          title: A Dbm
+          description: 'A: RSSI at 1 m (dBm).'
+          examples:
+          - -40.0
+        lambda0:
+          type: number
+          maximum: 10.0
+          exclusiveMinimum: 0.0
+          title: Lambda0
+          description: 'λ0: configured path-loss exponent, used until a calibration is accepted.'
+          examples:
+          - 2.7
+        reference:
+          type: string
+          enum:
+          - A
+          - B
+          - C
+          - D
+          title: Reference
+          description: Label of the calibration's reference AP.
+          default: A
+        order:
+          type: integer
+          maximum: 1000000.0
+          minimum: 0.0
+          title: Order
+          description: Place along the road (tie-break).
+          default: 0
+      additionalProperties: false
+      type: object
+      required:
+      - id
+      - road_id
+      - ap_ids
+      - a_dbm
+      - lambda0
+      title: SubgridCreate
+      description: 'Four APs of one road: A, B on one line in travel order, C across from B, D from A.'
+    SubgridOut:
+      properties:
+        id:
+          type: string
+          title: Id
+        road_id:
+          type: string
+          title: Road Id
+        ap_ids:
+          prefixItems:
+          - type: string
+          - type: string
+          - type: string
+          - type: string
+          type: array
+          maxItems: 4
+          minItems: 4
+          title: Ap Ids
+        a_dbm:
+          type: number
+          title: A Dbm
+        lambda0:
+          type: number
+          title: Lambda0
+        reference:
+          type: string
+          title: Reference
+        order:
+          type: integer
+          title: Order
+        lambda_current:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Lambda Current
+          description: Last accepted calibration (stored), if any.
+        lambda_updated_at:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Lambda Updated At
+          description: When it was accepted (s since the epoch).
+        lambda_in_force:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Lambda In Force
+          description: The λ this centre ranges with now; null if it does not position it.
+      type: object
+      required:
+      - id
+      - road_id
+      - ap_ids
+      - a_dbm
+      - lambda0
+      - reference
+      - order
+      - lambda_current
+      - lambda_updated_at
+      - lambda_in_force
+      title: SubgridOut
+    SubgridUpdate:
+      properties:
+        road_id:
+          anyOf:
+          - type: string
+            pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+            description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+            examples:
+            - L-0003
+          - type: 'null'
+          title: Road Id
+        ap_ids:
+          anyOf:
+          - prefixItems:
+            - type: string
+              pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+              description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+              examples:
+              - L-0003
+            - type: string
+              pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+              description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+              examples:
+              - L-0003
+            - type: string
+              pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+              description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+              examples:
+              - L-0003
+            - type: string
+              pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+              description: '1-64 characters: letters, digits, ''_'', ''.'', ''-'' (not first).'
+              examples:
+              - L-0003
+            type: array
+            maxItems: 4
+            minItems: 4
+            description: The subgrid's four APs in A, B, C, D order (ALGORITHM.md).
+          - type: 'null'
+          title: Ap Ids
+        a_dbm:
+          anyOf:
+          - type: number
+            maximum: 20.0
+            minimum: -120.0
+            description: 'A: RSSI at 1 m (dBm).'
+            examples:
+            - -40.0
+          - type: 'null'
+          title: A Dbm
+        lambda0:
+          anyOf:
+          - type: number
+            maximum: 10.0
+            exclusiveMinimum: 0.0
+            description: 'λ0: configured path-loss exponent, used until a calibration is accepted.'
+            examples:
+            - 2.7
+          - type: 'null'
+          title: Lambda0
+        reference:
+          anyOf:
+          - type: string
+            enum:
+            - A
+            - B
+            - C
+            - D
+            description: Label of the calibration's reference AP.
+          - type: 'null'
+          title: Reference
+        order:
+          anyOf:
+          - type: integer
+            maximum: 1000000.0
+            minimum: 0.0
+          - type: 'null'
+          title: Order
+      additionalProperties: false
+      type: object
+      title: SubgridUpdate
+      description: |-
+        Fields to change; absent fields keep their value. A new λ0 restarts calibration
+        from it (the stored current λ is cleared).
+    TrackOut:
+      properties:
+        mac:
+          type: string
+          title: Mac
+        fixes:
+          items:
+            $ref: '#/components/schemas/FixOut'
+          type: array
+          title: Fixes
+          description: Oldest first.
+        truncated:
+          type: boolean
+          title: Truncated
+          description: 'More fixes match: ask again from the last one''s ts.'
+      type: object
+      required:
+      - mac
+      - fixes
+      - truncated
+      title: TrackOut
+    VehicleList:
+      properties:
+        since:
+          type: number
+          title: Since
+          description: Vehicles with a fix since then (s).
+        vehicles:
+          items:
+            $ref: '#/components/schemas/FixOut'
+          type: array
+          title: Vehicles
+          description: Latest fix of each vehicle, by MAC.
+      type: object
+      required:
+      - since
+      - vehicles
+      title: VehicleList
+  securitySchemes:
+    bearer:
+      type: http
+      description: An API token from the centre's settings (read_tokens or write_tokens).
+      scheme: bearer
+    token:
+      type: apiKey
+      description: The same token as a query parameter, for clients that cannot set headers.
+      in: query
+      name: token
+tags:
+- name: registry
+  description: Roads, APs and subgrids.
+- name: calibration
+  description: λ calibration history; calibrate now.
+- name: vehicles
+  description: Latest fixes and tracks.
+- name: ingest
+  description: Observation batches over HTTP.
+- name: health
+  description: Is the centre working?

@@ -1,0 +1,187 @@
+"""The fix history: written behind positioning, bounded while the database is away, pruned.
+
+The database is made unavailable for real: SQLite by another connection holding the write
+lock, PostgreSQL by another session holding an exclusive lock on the fixes table. Fixes
+keep coming live meanwhile; history waits, drops what does not fit its bounded buffer
+(counted), and catches up once the lock is gone.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import sqlite3
+import threading
+import time
+from collections.abc import Iterator
+
+import asyncpg
+import httpx
+from centre_support import ThreadedCentre, centre_settings
+from sqlalchemy.engine import make_url
+
+from service.adapters.sql import repository
+from service.adapters.sql.session import Database
+from service.positioning import distance_to_rssi
+
+CAR = "02:00:00:00:0c:a1"
+POINT = (8.0, -4.0)
+CORNERS = {"L-0": (0.0, 0.0), "L-1": (20.0, 0.0), "R-1": (20.0, -10.0), "R-0": (0.0, -10.0)}
+
+
+def _register(client: httpx.Client) -> None:
+    assert client.post("/v1/roads", json={"id": "main"}).status_code == 201
+    for n, (ap_id, (x, y)) in enumerate(CORNERS.items()):
+        ap = {"id": ap_id, "mac": f"0a:00:00:00:00:0{n}", "road_id": "main", "x": x, "y": y}
+        assert client.post("/v1/aps", json=ap).status_code == 201
+    subgrid = {
+        "id": "main-0",
+        "road_id": "main",
+        "ap_ids": list(CORNERS),
+        "a_dbm": -40.0,
+        "lambda0": 2.5,
+    }
+    assert client.post("/v1/subgrids", json=subgrid).status_code == 201
+
+
+def _hear_car(client: httpx.Client, seconds: float) -> None:
+    """The four APs hear the car at POINT every 0.25 s, posted at once."""
+    seq = int(time.time() * 10)
+    end = time.time() + seconds
+    while time.time() < end:
+        now = time.time()
+        for ap_id, corner in CORNERS.items():
+            rssi = distance_to_rssi(math.dist(corner, POINT), -40.0, 2.5)
+            seq += 1
+            batch = {
+                "v": 1,
+                "ap_id": ap_id,
+                "boot": 1,
+                "seq": seq,
+                "sent_at": now,
+                "obs": [{"mac": CAR, "rssi": rssi, "ts": now}],
+            }
+            response = client.post("/v1/observations", json=batch)
+            assert response.status_code == 200, response.text
+            assert response.json()["accepted"] == 1
+        time.sleep(0.25)
+
+
+@contextlib.contextmanager
+def _database_locked(url: str) -> Iterator[None]:
+    """Hold the database (SQLite) or the fixes table (PostgreSQL) locked until exit."""
+    parsed = make_url(url)
+    if parsed.get_backend_name() == "sqlite":
+        assert parsed.database is not None
+        connection = sqlite3.connect(parsed.database, isolation_level=None)
+        try:
+            connection.execute("BEGIN EXCLUSIVE")
+            yield
+            connection.execute("COMMIT")
+        finally:
+            connection.close()
+        return
+    dsn = parsed.set(drivername="postgresql").render_as_string(hide_password=False)
+    locked = threading.Event()
+    release = threading.Event()
+
+    async def hold() -> None:
+        connection = await asyncpg.connect(dsn)
+        try:
+            async with connection.transaction():
+                await connection.execute("LOCK TABLE fixes IN ACCESS EXCLUSIVE MODE")
+                locked.set()
+                while not release.is_set():
+                    await asyncio.sleep(0.05)
+        finally:
+            await connection.close()
+
+    holder = threading.Thread(target=asyncio.run, args=(hold(),))
+    holder.start()
+    try:
+        assert locked.wait(10.0)
+        yield
+    finally:
+        release.set()
+        holder.join(10.0)
+
+
+def test_positioning_goes_on_while_history_waits_for_the_database(database_url: str) -> None:
+    settings = centre_settings(
+        database_url, history_buffer_size=2, history_batch_size=1, database_timeout_s=0.3
+    )
+    with ThreadedCentre(settings) as centre, centre.client() as client:
+        _register(client)
+        with _database_locked(database_url):
+            start = time.time()
+            _hear_car(client, 3.5)
+            time.sleep(settings.window_s + settings.grace_s + 0.2)
+            # Positioning went on: the live fix is fresh and in place.
+            live = client.get("/v1/vehicles").json()["vehicles"]
+            assert [v["mac"] for v in live] == [CAR]
+            assert live[0]["ts"] > start + 2.0
+            assert live[0]["case"] == "k4"
+            assert math.dist((live[0]["x"], live[0]["y"]), POINT) < 1e-6
+
+        # The lock is gone: history catches up, having dropped what did not fit.
+        deadline = time.monotonic() + 20.0
+        while True:
+            health = client.get("/v1/health")
+            history = health.json()["history"]
+            if health.status_code == 200 and not history["buffered"] and not history["failing"]:
+                break
+            assert time.monotonic() < deadline, history
+            time.sleep(0.2)
+        assert history["dropped"] >= 1
+        stored = client.get(f"/v1/vehicles/{CAR}/track").json()["fixes"]
+        assert len(stored) == history["written"] >= 1
+        assert health.json()["status"] == "ok"
+
+
+def test_history_older_than_the_retention_is_pruned(database_url: str) -> None:
+    settings = centre_settings(
+        database_url, history_retention_s=3600.0, history_prune_interval_s=0.2
+    )
+    with ThreadedCentre(settings) as centre, centre.client() as client:
+        now = time.time()
+        row = {
+            "mac": CAR,
+            "method": "patent",
+            "road_id": "main",
+            "subgrid_id": "main-0",
+            "k": 1,
+            "case": "k1_no_history",
+            "x": None,
+            "y": None,
+            "s": None,
+            "t": None,
+            "lam": 2.5,
+            "a_dbm": -40.0,
+            "aps": {},
+        }
+
+        async def insert() -> None:
+            database = Database(database_url)
+            try:
+                async with database.sessions() as session, session.begin():
+                    await repository.insert_fixes(
+                        session,
+                        [
+                            {**row, "ts": now - 7200.0},
+                            {**row, "ts": now - 60.0},
+                            {**row, "ts": now},
+                        ],
+                    )
+            finally:
+                await database.dispose()
+
+        asyncio.run(insert())
+        deadline = time.monotonic() + 10.0
+        while True:
+            stamps = [f["ts"] for f in client.get(f"/v1/vehicles/{CAR}/track").json()["fixes"]]
+            if len(stamps) == 2:
+                break
+            assert time.monotonic() < deadline, stamps
+            time.sleep(0.1)
+        assert stamps == [now - 60.0, now]

@@ -1,0 +1,73 @@
+"""The fix JSON of DESIGN.md, from the engine and back from the history."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from types import SimpleNamespace
+
+from service.adapters.fixjson import fix_to_dict, fix_to_json, history_fix, history_row
+from service.adapters.http.models import FixOut
+from service.engine import APReading, PositionFix
+
+FIX = PositionFix(
+    mac="02:00:00:00:00:01",
+    ts=1_800_000_000.25,
+    window=1_800_000_000,
+    method="patent",
+    road_id="main",
+    subgrid_id="main-0",
+    k=2,
+    case="k2_opp_intersect",
+    x=3.0,
+    y=-4.0,
+    s=3.0,
+    t=-4.0,
+    aps={
+        "A": APReading("L-0", -54.0, 3, 5.0),
+        "D": APReading("R-0", -60.5, 1, 7.5),
+    },
+    lam=2.5,
+    a_dbm=-40.0,
+)
+
+
+def test_fix_has_the_contracts_fields() -> None:
+    data = fix_to_dict(FIX)
+    assert list(data) == [
+        "mac",
+        "ts",
+        "x",
+        "y",
+        "road_id",
+        "subgrid_id",
+        "s",
+        "t",
+        "k",
+        "case",
+        "method",
+        "aps",
+        "lambda",
+        "A",
+    ]
+    assert data["aps"] == {
+        "A": {"ap_id": "L-0", "rssi": -54.0, "distance": 5.0, "samples": 3},
+        "D": {"ap_id": "R-0", "rssi": -60.5, "distance": 7.5, "samples": 1},
+    }
+    assert (data["lambda"], data["A"]) == (2.5, -40.0)
+    assert json.loads(fix_to_json(FIX)) == data
+    assert FixOut.model_validate(data).model_dump(by_alias=True) == data
+
+
+def test_history_gives_the_same_fix_back() -> None:
+    row = history_row(FIX)
+    assert (row["lam"], row["a_dbm"]) == (2.5, -40.0)
+    assert "lambda" not in row
+    assert history_fix(SimpleNamespace(**row)) == fix_to_dict(FIX)
+
+
+def test_unresolved_fix_has_null_positions() -> None:
+    unresolved = replace(FIX, x=None, y=None, s=None, t=None, k=1, case="k1_no_history")
+    data = fix_to_dict(unresolved)
+    assert (data["x"], data["y"], data["s"], data["t"]) == (None, None, None, None)
+    assert FixOut.model_validate(data).x is None

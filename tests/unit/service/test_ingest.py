@@ -1,0 +1,219 @@
+"""Centre.ingest_batch: every reject cause counted, logged once a minute; good ones kept."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from service.adapters.sql.session import Database
+from service.engine import APInfo, Registry, RoadInfo, SubgridInfo
+from service.positioning import distance_to_rssi
+from service.runtime import Centre, RateLimitedLog, pseudonymiser
+from service.settings import CentreSettings
+
+NOW = 1_800_000_000.0
+CAR = "02:00:00:00:00:01"
+CORNERS = {"L-0": (0.0, 0.0), "L-1": (20.0, 0.0), "R-1": (20.0, -10.0), "R-0": (0.0, -10.0)}
+REGISTRY = Registry.validated(
+    [RoadInfo("main", 0.0, 0.0, 0.0), RoadInfo("side", 0.0, 100.0, 0.0)],
+    [
+        APInfo(a, f"0a:00:00:00:00:0{n}", "main", x, y)
+        for n, (a, (x, y)) in enumerate(CORNERS.items())
+    ]
+    + [APInfo("S-0", "0a:00:00:00:01:00", "side", 0.0, 100.0)],
+    [SubgridInfo("main-0", "main", ("L-0", "L-1", "R-1", "R-0"), -40.0, 2.5)],
+)
+
+
+@pytest.fixture
+def make_centre(tmp_path: Path) -> Iterator[type[Centre]]:
+    databases: list[Database] = []
+
+    def build(**changes: object) -> Centre:
+        settings = CentreSettings(database_url=f"sqlite:///{tmp_path / 'unused.db'}", **changes)  # type: ignore[arg-type]
+        database = Database(settings.database_url)
+        databases.append(database)
+        centre = Centre(settings, database, clock=lambda: NOW)
+        centre.apply_registry(REGISTRY)
+        return centre
+
+    yield build  # type: ignore[misc]
+    for database in databases:
+        asyncio.run(database.dispose())
+
+
+def batch(
+    ap_id: str = "L-0", seq: int = 0, obs: list[object] | None = None, **fields: object
+) -> bytes:
+    body: dict[str, object] = {
+        "v": 1,
+        "ap_id": ap_id,
+        "boot": 5,
+        "seq": seq,
+        "sent_at": NOW,
+        "obs": obs or [],
+    }
+    body.update(fields)
+    return json.dumps(body).encode()
+
+
+def obs(rssi: float = -60.0, ts: float = NOW, mac: str = CAR) -> dict[str, object]:
+    return {"mac": mac, "rssi": rssi, "ts": ts}
+
+
+def test_good_batch_feeds_the_engine(make_centre: type[Centre]) -> None:
+    centre = make_centre()
+    report = centre.ingest_batch(batch(obs=[obs(), obs(-61.0, NOW + 0.1)]))
+    assert (report.accepted, report.observations, report.rejected) == (2, 2, {})
+    assert not report.client_error
+    assert centre.engine.open_windows == 1
+    assert centre.ingest_stats.observations == 2
+
+
+@pytest.mark.parametrize(
+    ("payload", "cause"),
+    [
+        (b"\xff\xfe not json", "bad_json"),
+        (b"[1, 2]", "bad_schema"),
+        (batch(v=2), "bad_version"),
+        (batch(seq="3"), "bad_schema"),
+        (batch(boot=-1), "bad_schema"),
+        (batch(ap_id="NOPE"), "unknown_ap"),
+    ],
+)
+def test_whole_batch_rejects(make_centre: type[Centre], payload: bytes, cause: str) -> None:
+    centre = make_centre()
+    report = centre.ingest_batch(payload)
+    assert report.batch_cause == cause
+    assert report.client_error
+    assert report.detail
+    assert centre.ingest_stats.rejected == {cause: 1}
+    assert centre.ingest_stats.batches == 0
+
+
+def test_observation_rejects_keep_the_good_ones(make_centre: type[Centre]) -> None:
+    centre = make_centre(max_clock_skew_s=5.0)
+    report = centre.ingest_batch(
+        batch(
+            obs=[
+                obs(),
+                obs(rssi=1.0),
+                obs(rssi=-121.0),
+                {"mac": CAR, "rssi": -50.0},
+                {"mac": "zz", "rssi": -50.0, "ts": NOW},
+                obs(ts=NOW + 6.0),
+                obs(ts=NOW - 6.0),
+                obs(ts=NOW + 4.9),
+            ]
+        )
+    )
+    assert report.accepted == 2
+    assert report.rejected == {"bad_rssi": 2, "bad_observation": 1, "bad_mac": 1, "clock_skew": 2}
+    assert not report.client_error
+    assert len(report.errors) == 6
+    assert any("+6.0 s" in e for e in report.errors)
+
+
+def test_all_observations_bad_is_a_client_error(make_centre: type[Centre]) -> None:
+    centre = make_centre()
+    report = centre.ingest_batch(batch(obs=[obs(rssi=3.0)]))
+    assert report.client_error
+    late = make_centre()
+    late.engine.advance(NOW + 10.0)
+    report = late.ingest_batch(batch(obs=[obs(ts=NOW + 2.0)]), now=NOW + 5.0)
+    assert report.rejected == {"late": 1}
+    assert not report.client_error  # a late sample is not the sender's fault
+
+
+def test_duplicates_and_recovered_gaps(make_centre: type[Centre]) -> None:
+    centre = make_centre()
+    assert centre.ingest_batch(batch(seq=0, obs=[obs()])).accepted == 1
+    again = centre.ingest_batch(batch(seq=0, obs=[obs()]))
+    assert again.duplicate
+    assert not again.client_error
+    assert again.accepted == 0
+    assert centre.ingest_batch(batch(seq=3, obs=[obs()])).accepted == 1
+    assert centre.ingest_batch(batch(seq=2, obs=[obs()])).accepted == 1
+    assert (centre.sequences.gaps, centre.sequences.recovered) == (2, 1)
+    assert centre.ingest_stats.rejected == {"duplicate": 1}
+
+
+def test_not_owned_roads(make_centre: type[Centre]) -> None:
+    centre = make_centre(owned_roads="main")
+    assert centre.ingest_batch(batch(ap_id="S-0")).batch_cause == "not_owned"
+    assert centre.ingest_batch(batch(ap_id="L-0")).batch_cause is None
+    assert [r.road_id for r in centre.engine.registry.roads] == ["main"]
+    assert centre.lambda_of("main-0") == 2.5
+
+
+def test_rejects_are_logged_once_a_minute_per_cause(
+    make_centre: type[Centre], caplog: pytest.LogCaptureFixture
+) -> None:
+    centre = make_centre()
+    caplog.set_level(logging.WARNING, "service.runtime")
+    for n in range(5):
+        centre.ingest_batch(b"nope", now=NOW + n)
+        centre.ingest_batch(batch(ap_id="X", seq=n), now=NOW + n)
+    assert [r.getMessage().split(" (")[1].split(")")[0] for r in caplog.records] == [
+        "bad_json",
+        "unknown_ap",
+    ]
+    caplog.clear()
+    centre.ingest_batch(b"nope", now=NOW + 61.0)
+    (record,) = caplog.records
+    assert "4 more since the last report" in record.getMessage()
+    assert centre.ingest_stats.rejected == {"bad_json": 6, "unknown_ap": 5}
+
+
+def test_rate_limited_log_counts_what_it_suppressed(caplog: pytest.LogCaptureFixture) -> None:
+    log = RateLimitedLog(logging.getLogger("test.rate"), interval_s=10.0)
+    caplog.set_level(logging.WARNING, "test.rate")
+    assert log.warning("k", 0.0, "x %d", 1)
+    assert not log.warning("k", 5.0, "x %d", 2)
+    assert log.warning("other", 5.0, "y")
+    assert log.warning("k", 10.0, "x %d", 3)
+    assert [r.getMessage() for r in caplog.records] == [
+        "x 1",
+        "y",
+        "x 3 (1 more since the last report)",
+    ]
+
+
+def test_pseudonyms_replace_vehicle_macs(make_centre: type[Centre]) -> None:
+    centre = make_centre(pseudonym_secret="s3cret")
+    for ap_id, corner in CORNERS.items():
+        rssi = distance_to_rssi(math.dist(corner, (5.0, -5.0)), -40.0, 2.5)
+        centre.ingest_batch(batch(ap_id=ap_id, obs=[obs(rssi=rssi)]))
+    (fix,) = centre.advance(NOW + 2.0)
+    pseudonym = pseudonymiser(b"s3cret")(CAR)
+    assert fix.mac == pseudonym != CAR
+    assert fix.case == "k4"
+    octets = [int(o, 16) for o in pseudonym.split(":")]
+    assert len(octets) == 6
+    assert octets[0] & 0x03 == 0x02
+    assert pseudonymiser(b"other")(CAR) != pseudonym
+    assert centre.latest == {pseudonym: fix}
+
+
+def test_listeners_get_every_fix_and_a_failing_one_is_contained(make_centre: type[Centre]) -> None:
+    centre = make_centre()
+    got: list[str] = []
+
+    def broken(_fixes: object) -> None:
+        raise RuntimeError("boom")
+
+    centre.add_fix_listener(broken)
+    remove = centre.add_fix_listener(lambda fixes: got.extend(f.mac for f in fixes))
+    centre.ingest_batch(batch(obs=[obs()]))
+    centre.advance(NOW + 2.0)
+    assert got == [CAR]
+    remove()
+    centre.ingest_batch(batch(seq=1, obs=[obs(ts=NOW + 3.0)]), now=NOW + 3.0)
+    centre.advance(NOW + 5.0)
+    assert got == [CAR]
