@@ -1692,6 +1692,57 @@ components:
       - detail
       title: ErrorOut
       description: 'Every error: what went wrong, naming the field where one is at fault.'
+    FilteredOut:
+      properties:
+        x:
+          type: number
+          title: X
+        y:
+          type: number
+          title: Y
+        s:
+          type: number
+          title: S
+        t:
+          type: number
+          title: T
+        speed:
+          type: number
+          title: Speed
+          description: m/s along the road.
+        heading:
+          type: number
+          title: Heading
+          description: Radians, counter-clockwise from site +x.
+        cov:
+          items:
+            items:
+              type: number
+            type: array
+          type: array
+          title: Cov
+          description: 2×2 site-frame position covariance (m²).
+        std_m:
+          type: number
+          title: Std M
+          description: sqrt(trace(cov)/2) (m).
+        predicted:
+          type: boolean
+          title: Predicted
+          description: No AP heard the vehicle in this window.
+      type: object
+      required:
+      - x
+      - y
+      - s
+      - t
+      - speed
+      - heading
+      - cov
+      - std_m
+      - predicted
+      title: FilteredOut
+      description: The tracker's estimate for the fix's window (when tracking is on).
     FixOut:
       properties:
         mac:
@@ -1755,6 +1806,11 @@ components:
           type: number
           title: A
           description: A used (dBm).
+        filtered:
+          anyOf:
+          - $ref: '#/components/schemas/FilteredOut'
+          - type: 'null'
+          description: The tracker's estimate; null without tracking.
       type: object
       required:
       - mac

@@ -5,6 +5,7 @@
   ``RSSI_*`` environment variables, which override the defaults.
 * ``rssi-centre db upgrade [--database-url URL]``: apply the migrations.
 * ``rssi-centre openapi [--output FILE] [--check]``: write (or check) ``openapi.yaml``.
+* ``rssi-centre evaluate ...``: ``service.evaluation``'s tables (its own options).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import difflib
+import importlib.util
 import logging
 import signal
 import sys
@@ -102,6 +104,13 @@ def build_parser() -> argparse.ArgumentParser:
     db_upgrade.add_argument("--revision", default="head", help="target revision (default head)")
     add_settings_flags(db_upgrade, ["database_url", "database_timeout_s", "log_level"])
 
+    if importlib.util.find_spec("service.evaluation") is not None:
+        commands.add_parser(
+            "evaluate",
+            add_help=False,
+            help="accuracy and ranging tables on a simulated scenario (see evaluate --help)",
+        )
+
     openapi = commands.add_parser("openapi", help="write openapi.yaml from the app (or --check it)")
     openapi.add_argument(
         "--output", "-o", default="openapi.yaml", help="file to write or check ('-': stdout)"
@@ -115,7 +124,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def configure_logging(level: str) -> None:
-    logging.basicConfig(level=level.upper(), format=LOG_FORMAT, stream=sys.stderr, force=True)
+    """Log to standard error at ``level`` (unless the host program set up logging)."""
+    logging.basicConfig(level=level.upper(), format=LOG_FORMAT, stream=sys.stderr)
+    logging.getLogger("service").setLevel(level.upper())
     # Alembic narrates every context it opens; the centre logs the migration it applied.
     logging.getLogger("alembic").setLevel(max(logging.WARNING, logging.getLogger().level))
 
@@ -232,8 +243,14 @@ def openapi(output: str, check: bool) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    arguments = list(sys.argv[1:] if argv is None else argv)
+    if arguments[:1] == ["evaluate"]:
+        # Its own parser takes the rest (imported only when asked for: it is heavy).
+        from service.evaluation import run_cli
+
+        return run_cli(arguments[1:])
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(arguments)
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import hashlib
 import hmac
 import logging
@@ -117,6 +118,15 @@ class FailureState:
             self._log.info("%s recovered after %d failed attempts", self._what, self.failures)
         self.failures = 0
         self.last_error = None
+
+
+def _layout(registry: Registry) -> tuple[object, ...]:
+    """A registry without the stored λ of its subgrids (which the engine keeps itself)."""
+    return (
+        registry.roads,
+        registry.aps,
+        tuple(dataclasses.replace(s, lambda_current=None) for s in registry.subgrids),
+    )
 
 
 def pseudonymiser(secret: bytes) -> Callable[[str], str]:
@@ -396,8 +406,8 @@ class Centre:
         async with self.registry_lock:
             async with self.database.sessions() as session, session.begin():
                 registry = await repository.load_registry(session)
-            if registry == self.registry:
-                return False
+            if _layout(registry) == _layout(self.registry):
+                return False  # at most a stored λ moved: the engine keeps its own
             self.apply_registry(registry)
             log.info(
                 "registry reloaded: %d roads, %d APs, %d subgrids",

@@ -165,8 +165,22 @@ class CentreSettings(BaseSettings):
     # -- engine: windows, ranging, tracks ------------------------------------------------
     method: Annotated[
         Method,
-        Field(description="Fusion rule the centre runs and serves (patent, or a baseline)."),
+        Field(
+            description=(
+                "Fusion rule the centre runs and serves: patent, a baseline, or tracker "
+                "(which turns tracking on)."
+            )
+        ),
     ] = Method.PATENT
+    tracking: Annotated[
+        bool,
+        Field(
+            description=(
+                "Run the road-aware tracker (beyond the patent) on every window: every fix "
+                "then carries 'filtered', the tracker's estimate."
+            )
+        ),
+    ] = False
     window_s: Annotated[
         float,
         Field(gt=0.0, allow_inf_nan=False, description="Length of a positioning window (s)."),
@@ -483,6 +497,7 @@ class CentreSettings(BaseSettings):
             lambda_bounds=(self.lambda_min, self.lambda_max),
             calibration_filter_bounds=bounds,
             max_open_windows=self.max_open_windows,
+            tracking=self.tracking or self.method is Method.TRACKER,
         )
 
     @property

@@ -116,6 +116,7 @@ def upgrade() -> None:
         sa.Column("lam", sa.Double(), nullable=False),
         sa.Column("a_dbm", sa.Double(), nullable=False),
         sa.Column("aps", sa.JSON(), nullable=False),
+        sa.Column("filtered", sa.JSON(), nullable=True),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_fixes")),
     )
     op.create_index(op.f("ix_fixes_ts"), "fixes", ["ts"])

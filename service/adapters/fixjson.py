@@ -1,10 +1,12 @@
 """The fix as JSON (DESIGN.md, "Interfaces"): one serializer for REST, WebSocket and zenoh.
 
 ``{"mac", "ts", "x", "y", "road_id", "subgrid_id", "s", "t", "k", "case", "method",
-"aps": {"A": {"ap_id", "rssi", "distance", "samples"}, ...}, "lambda", "A"}``; ``x``, ``y``,
-``s``, ``t`` are null when the window was unresolved. Units: s since the epoch, metres,
-dBm. The history stores the same fields (:func:`history_row`) and gives them back
-unchanged (:func:`history_fix`).
+"aps": {"A": {"ap_id", "rssi", "distance", "samples"}, ...}, "lambda", "A", "filtered"}``;
+``x``, ``y``, ``s``, ``t`` are null when the window was unresolved; ``filtered`` is the
+tracker's estimate ``{"x", "y", "s", "t", "speed", "heading", "cov", "std_m",
+"predicted"}`` when tracking is on, else null. Units: s since the epoch, metres, m/s,
+radians (heading, counter-clockwise from site +x), m² (``cov``), dBm. The history stores
+the same fields (:func:`history_row`) and gives them back unchanged (:func:`history_fix`).
 """
 
 from __future__ import annotations
@@ -13,6 +15,25 @@ import json
 from typing import Any
 
 from service.engine import PositionFix
+from service.positioning.tracking import TrackEstimate
+
+
+def estimate_to_dict(estimate: TrackEstimate | None) -> dict[str, Any] | None:
+    """The tracker's estimate as the fix's ``filtered`` object (None: no tracking)."""
+    if estimate is None:
+        return None
+    (xx, xy), (yx, yy) = estimate.cov
+    return {
+        "x": estimate.x,
+        "y": estimate.y,
+        "s": estimate.s,
+        "t": estimate.t,
+        "speed": estimate.speed,
+        "heading": estimate.heading,
+        "cov": [[xx, xy], [yx, yy]],
+        "std_m": estimate.std_m,
+        "predicted": estimate.predicted,
+    }
 
 
 def fix_to_dict(fix: PositionFix) -> dict[str, Any]:
@@ -40,6 +61,7 @@ def fix_to_dict(fix: PositionFix) -> dict[str, Any]:
         },
         "lambda": fix.lam,
         "A": fix.a_dbm,
+        "filtered": estimate_to_dict(fix.filtered),
     }
 
 
@@ -73,4 +95,5 @@ def history_fix(row: Any) -> dict[str, Any]:
         "aps": row.aps,
         "lambda": row.lam,
         "A": row.a_dbm,
+        "filtered": row.filtered,
     }

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from ap_agent.wire import is_valid_ap_id
 from service.positioning import regular_lines
 
-_PLACEHOLDER = re.compile(r"\{(road|line|n)(?::(0?)(\d{0,2})d)?\}")
+_PLACEHOLDER = re.compile(r"\{(road|line|n)(?::0(\d{1,2})d)?\}")
 
 
 class TemplateError(ValueError):
@@ -31,13 +31,12 @@ def render_id(template: str, field: str, road: str, line: str, n: int) -> str:
     """
 
     def fill(match: re.Match[str]) -> str:
-        name, zero, width = match.group(1), match.group(2), match.group(3)
-        value = {"road": road, "line": line, "n": str(n)}[name]
-        if name == "n" and width:
-            value = str(n).rjust(int(width), "0" if zero else " ")
-        elif name != "n" and match.group(0) != "{" + name + "}":
-            raise TemplateError(f"{field}: only {{n}} takes a format, got {match.group(0)!r}")
-        return value
+        name, width = match.group(1), match.group(2)
+        if width is None:
+            return {"road": road, "line": line, "n": str(n)}[name]
+        if name != "n":
+            raise TemplateError(f"{field}: only {{n}} takes a width, got {match.group(0)!r}")
+        return str(n).zfill(int(width))
 
     rendered = _PLACEHOLDER.sub(fill, template)
     leftover = _PLACEHOLDER.sub("", template)

@@ -310,6 +310,20 @@ class APReadingOut(BaseModel):
     samples: int
 
 
+class FilteredOut(BaseModel):
+    """The tracker's estimate for the fix's window (when tracking is on)."""
+
+    x: float
+    y: float
+    s: float
+    t: float
+    speed: Annotated[float, Field(description="m/s along the road.")]
+    heading: Annotated[float, Field(description="Radians, counter-clockwise from site +x.")]
+    cov: Annotated[list[list[float]], Field(description="2×2 site-frame position covariance (m²).")]
+    std_m: Annotated[float, Field(description="sqrt(trace(cov)/2) (m).")]
+    predicted: Annotated[bool, Field(description="No AP heard the vehicle in this window.")]
+
+
 class FixOut(BaseModel):
     """One fix (DESIGN.md); ``x``, ``y``, ``s``, ``t`` are null when unresolved."""
 
@@ -329,6 +343,9 @@ class FixOut(BaseModel):
     aps: Annotated[dict[str, APReadingOut], Field(description="Readings by label A-D.")]
     lambda_: Annotated[float, Field(alias="lambda", description="λ used.")]
     a_dbm: Annotated[float, Field(alias="A", description="A used (dBm).")]
+    filtered: Annotated[
+        FilteredOut | None, Field(description="The tracker's estimate; null without tracking.")
+    ] = None
 
 
 class VehicleList(BaseModel):

@@ -96,7 +96,7 @@ async def list_calibrations(
 @router.post(
     "/subgrids/{subgrid_id}/calibrate",
     dependencies=[Write],
-    responses=error_responses(401, 403, 404, 409, 503),
+    responses=error_responses(401, 403, 404, 409, 422, 503),
     tags=["calibration"],
 )
 async def calibrate_subgrid(subgrid_id: str, centre: CentreDep) -> CalibrationOut:

@@ -142,3 +142,4 @@ class FixRow(Base):
     lam: Mapped[float] = mapped_column(Double)
     a_dbm: Mapped[float] = mapped_column(Double)
     aps: Mapped[dict[str, Any]] = mapped_column(JSON)
+    filtered: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)

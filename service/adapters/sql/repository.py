@@ -232,6 +232,7 @@ FIX_COLUMNS = (
     "lam",
     "a_dbm",
     "aps",
+    "filtered",
 )
 
 

@@ -245,3 +245,18 @@ def test_layout_generates_the_simulators_road(database_url: str) -> None:
         ids = [a["id"] for a in default_scheme.json()["aps"]]
         assert ids == ["other-L-000", "other-L-001", "other-R-000", "other-R-001"]
         assert default_scheme.json()["subgrids"][0]["id"] == "other-S-000"
+
+
+def test_a_centre_sharing_the_database_picks_up_changes(database_url: str) -> None:
+    first = ThreadedCentre(centre_settings(database_url))
+    second = ThreadedCentre(centre_settings(database_url, registry_refresh_s=0.2))
+    with first, second, first.client() as a, second.client() as b:
+        assert a.post("/v1/roads", json={"id": "main"}).status_code == 201
+        assert a.post("/v1/aps", json=APS[0]).status_code == 201
+        deadline = time.monotonic() + 5.0
+        while b.get("/v1/health").json()["engine"]["aps"] != 1:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        response = b.post("/v1/observations", json=_batch("L-0", 0))
+        assert response.status_code == 200
+        assert response.json()["accepted"] == 1

@@ -51,3 +51,10 @@ def test_openapi_to_stdout_is_the_document(capsys: pytest.CaptureFixture[str]) -
 def test_no_command_prints_help(capsys: pytest.CaptureFixture[str]) -> None:
     assert main([]) == 2
     assert "serve" in capsys.readouterr().err
+
+
+def test_evaluate_hands_its_arguments_to_the_evaluation(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exited:
+        main(["evaluate", "--help"])
+    assert exited.value.code == 0
+    assert "rssi-centre evaluate" in capsys.readouterr().out

@@ -9,6 +9,7 @@ from types import SimpleNamespace
 from service.adapters.fixjson import fix_to_dict, fix_to_json, history_fix, history_row
 from service.adapters.http.models import FixOut
 from service.engine import APReading, PositionFix
+from service.positioning.tracking import TrackEstimate
 
 FIX = PositionFix(
     mac="02:00:00:00:00:01",
@@ -49,7 +50,9 @@ def test_fix_has_the_contracts_fields() -> None:
         "aps",
         "lambda",
         "A",
+        "filtered",
     ]
+    assert data["filtered"] is None
     assert data["aps"] == {
         "A": {"ap_id": "L-0", "rssi": -54.0, "distance": 5.0, "samples": 3},
         "D": {"ap_id": "R-0", "rssi": -60.5, "distance": 7.5, "samples": 1},
@@ -57,6 +60,26 @@ def test_fix_has_the_contracts_fields() -> None:
     assert (data["lambda"], data["A"]) == (2.5, -40.0)
     assert json.loads(fix_to_json(FIX)) == data
     assert FixOut.model_validate(data).model_dump(by_alias=True) == data
+
+
+def test_the_trackers_estimate_is_filtered() -> None:
+    estimate = TrackEstimate(
+        3.5, -4.5, 3.5, -4.5, 2.0, 0.1, ((0.25, 0.01), (0.01, 0.36)), 0.55, False
+    )
+    data = fix_to_dict(replace(FIX, filtered=estimate))
+    assert data["filtered"] == {
+        "x": 3.5,
+        "y": -4.5,
+        "s": 3.5,
+        "t": -4.5,
+        "speed": 2.0,
+        "heading": 0.1,
+        "cov": [[0.25, 0.01], [0.01, 0.36]],
+        "std_m": 0.55,
+        "predicted": False,
+    }
+    assert FixOut.model_validate(data).model_dump(by_alias=True) == data
+    assert history_fix(SimpleNamespace(**history_row(replace(FIX, filtered=estimate)))) == data
 
 
 def test_history_gives_the_same_fix_back() -> None:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from service.adapters.fixjson import fix_to_dict
 from service.adapters.sql.session import Database
 from service.engine import APInfo, Registry, RoadInfo, SubgridInfo
 from service.positioning import distance_to_rssi
@@ -217,3 +218,15 @@ def test_listeners_get_every_fix_and_a_failing_one_is_contained(make_centre: typ
     centre.ingest_batch(batch(seq=1, obs=[obs(ts=NOW + 3.0)]), now=NOW + 3.0)
     centre.advance(NOW + 5.0)
     assert got == [CAR]
+
+
+def test_tracking_puts_the_trackers_estimate_on_every_fix(make_centre: type[Centre]) -> None:
+    centre = make_centre(tracking=True)
+    for ap_id, corner in CORNERS.items():
+        rssi = distance_to_rssi(math.dist(corner, (5.0, -5.0)), -40.0, 2.5)
+        centre.ingest_batch(batch(ap_id=ap_id, obs=[obs(rssi=rssi)]))
+    (fix,) = centre.advance(NOW + 2.0)
+    assert fix.case == "k4"
+    assert fix.filtered is not None
+    assert fix_to_dict(fix)["filtered"]["predicted"] is False
+    assert centre.engine.track_count("tracker") == 1
