@@ -123,7 +123,10 @@ paths:
         required: true
         schema:
           type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          description: The road's id.
           title: Road Id
+        description: The road's id.
       responses:
         '200':
           description: Successful Response
@@ -170,7 +173,10 @@ paths:
         required: true
         schema:
           type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          description: The road's id.
           title: Road Id
+        description: The road's id.
       requestBody:
         required: true
         content:
@@ -235,7 +241,10 @@ paths:
         required: true
         schema:
           type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          description: The road's id.
           title: Road Id
+        description: The road's id.
       - name: cascade
         in: query
         required: false
@@ -304,7 +313,10 @@ paths:
         required: true
         schema:
           type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          description: The road's id.
           title: Road Id
+        description: The road's id.
       requestBody:
         required: true
         content:
@@ -371,6 +383,7 @@ paths:
         schema:
           anyOf:
           - type: string
+            pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
           - type: 'null'
           description: Only those of this road.
           title: Road Id
@@ -477,7 +490,10 @@ paths:
         required: true
         schema:
           type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          description: The AP's id.
           title: Ap Id
+        description: The AP's id.
       responses:
         '200':
           description: Successful Response
@@ -524,7 +540,10 @@ paths:
         required: true
         schema:
           type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          description: The AP's id.
           title: Ap Id
+        description: The AP's id.
       requestBody:
         required: true
         content:
@@ -589,7 +608,10 @@ paths:
         required: true
         schema:
           type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          description: The AP's id.
           title: Ap Id
+        description: The AP's id.
       responses:
         '204':
           description: Successful Response
@@ -646,6 +668,7 @@ paths:
         schema:
           anyOf:
           - type: string
+            pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
           - type: 'null'
           description: Only those of this road.
           title: Road Id
@@ -752,7 +775,10 @@ paths:
         required: true
         schema:
           type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          description: The subgrid's id.
           title: Subgrid Id
+        description: The subgrid's id.
       responses:
         '200':
           description: Successful Response
@@ -799,7 +825,10 @@ paths:
         required: true
         schema:
           type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          description: The subgrid's id.
           title: Subgrid Id
+        description: The subgrid's id.
       requestBody:
         required: true
         content:
@@ -864,7 +893,10 @@ paths:
         required: true
         schema:
           type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          description: The subgrid's id.
           title: Subgrid Id
+        description: The subgrid's id.
       responses:
         '204':
           description: Successful Response
@@ -920,7 +952,10 @@ paths:
         required: true
         schema:
           type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          description: The subgrid's id.
           title: Subgrid Id
+        description: The subgrid's id.
       - name: from
         in: query
         required: false
@@ -1003,7 +1038,10 @@ paths:
         required: true
         schema:
           type: string
+          pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
+          description: The subgrid's id.
           title: Subgrid Id
+        description: The subgrid's id.
       responses:
         '200':
           description: Successful Response
@@ -1075,6 +1113,7 @@ paths:
         schema:
           anyOf:
           - type: string
+            pattern: ^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$
           - type: 'null'
           description: Only vehicles on this road.
           title: Road Id
@@ -2125,8 +2164,9 @@ components:
         name:
           type: string
           maxLength: 200
+          pattern: ^[^\x00-\x1f\x7f]*$
           title: Name
-          description: Human-readable name.
+          description: Human-readable name (no control characters).
           default: ''
         origin_x:
           type: number
@@ -2188,6 +2228,8 @@ components:
           anyOf:
           - type: string
             maxLength: 200
+            pattern: ^[^\x00-\x1f\x7f]*$
+            description: Human-readable name (no control characters).
           - type: 'null'
           title: Name
         origin_x:

@@ -445,6 +445,9 @@ class Centre:
             decoded = decode_batch(payload)
         except BatchRejectedError as exc:
             return self._reject_batch(None, exc.cause, exc.detail, now)
+        except RecursionError:
+            # json.loads gives up on absurdly deep nesting with RecursionError, not ValueError.
+            return self._reject_batch(None, "bad_json", "payload nests too deeply", now)
         batch = decoded.batch
         ap_id = batch.ap_id
         if ap_id not in self._engine_aps:

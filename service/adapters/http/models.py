@@ -61,6 +61,14 @@ Lambda0 = Annotated[
         examples=[2.7],
     ),
 ]
+Name = Annotated[
+    str,
+    Field(
+        max_length=200,
+        pattern=r"^[^\x00-\x1f\x7f]*$",
+        description="Human-readable name (no control characters).",
+    ),
+]
 Label = Annotated[
     Literal["A", "B", "C", "D"],
     Field(description="Label of the calibration's reference AP."),
@@ -85,7 +93,7 @@ class RoadCreate(_In):
     its left (m)."""
 
     id: Id
-    name: Annotated[str, Field(max_length=200, description="Human-readable name.")] = ""
+    name: Name = ""
     origin_x: Coordinate = 0.0
     origin_y: Coordinate = 0.0
     heading_deg: Heading = 0.0
@@ -94,7 +102,7 @@ class RoadCreate(_In):
 class RoadUpdate(_In):
     """Fields to change; absent fields keep their value."""
 
-    name: Annotated[str, Field(max_length=200)] | None = None
+    name: Name | None = None
     origin_x: Coordinate | None = None
     origin_y: Coordinate | None = None
     heading_deg: Heading | None = None

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Depends, Path, Query, Request, Response, status
 from sqlalchemy.ext.asyncio import AsyncSession
 
-from ap_agent.wire import ObservationBatch, normalise_mac
+from ap_agent.wire import AP_ID_PATTERN, ObservationBatch, normalise_mac
 from service.adapters.fixjson import fix_to_dict, history_fix
 from service.adapters.http.auth import Read, Write
 from service.adapters.http.common import conflict, get_centre, invalid, not_found, read
@@ -36,6 +36,7 @@ Until = Annotated[
     float | None,
     Query(alias="to", allow_inf_nan=False, description="Up to this time (s since the epoch)."),
 ]
+SubgridId = Annotated[str, Path(pattern=AP_ID_PATTERN, description="The subgrid's id.")]
 MacPath = Annotated[
     str, Path(description="Vehicle MAC (or pseudonym), any common notation.", max_length=32)
 ]
@@ -76,7 +77,7 @@ def _mac(value: str) -> str:
     tags=["calibration"],
 )
 async def list_calibrations(
-    subgrid_id: str,
+    subgrid_id: SubgridId,
     centre: CentreDep,
     since: Since = None,
     until: Until = None,
@@ -99,7 +100,7 @@ async def list_calibrations(
     responses=error_responses(401, 403, 404, 409, 422, 503),
     tags=["calibration"],
 )
-async def calibrate_subgrid(subgrid_id: str, centre: CentreDep) -> CalibrationOut:
+async def calibrate_subgrid(subgrid_id: SubgridId, centre: CentreDep) -> CalibrationOut:
     """Calibrate a subgrid now from the AP-to-AP samples of the calibration window.
 
     The attempt is stored whether it is accepted or not; an accepted λ is in force at once.
@@ -132,7 +133,9 @@ async def list_vehicles(
             description="Seen in the last this many seconds (default: the centre's setting).",
         ),
     ] = None,
-    road_id: Annotated[str | None, Query(description="Only vehicles on this road.")] = None,
+    road_id: Annotated[
+        str | None, Query(pattern=AP_ID_PATTERN, description="Only vehicles on this road.")
+    ] = None,
 ) -> VehicleList:
     """The latest fix of every vehicle seen recently, by MAC."""
     window = centre.settings.vehicles_recent_s if within_s is None else within_s

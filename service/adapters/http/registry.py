@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Query, Response, status
+from fastapi import APIRouter, Depends, Path, Query, Response, status
 from sqlalchemy.ext.asyncio import AsyncSession
 
+from ap_agent.wire import AP_ID_PATTERN
 from service.adapters.http.auth import Read, Write
 from service.adapters.http.common import (
     change_registry,
@@ -42,7 +43,12 @@ from service.runtime import Centre
 
 router = APIRouter(prefix="/v1")
 CentreDep = Annotated[Centre, Depends(get_centre)]
-RoadFilter = Annotated[str | None, Query(description="Only those of this road.")]
+RoadFilter = Annotated[
+    str | None, Query(pattern=AP_ID_PATTERN, description="Only those of this road.")
+]
+RoadId = Annotated[str, Path(pattern=AP_ID_PATTERN, description="The road's id.")]
+ApId = Annotated[str, Path(pattern=AP_ID_PATTERN, description="The AP's id.")]
+SubgridId = Annotated[str, Path(pattern=AP_ID_PATTERN, description="The subgrid's id.")]
 
 READ_ERRORS = error_responses(401, 422, 503)
 ONE_ERRORS = error_responses(401, 404, 422, 503)
@@ -148,7 +154,7 @@ async def create_road(body: RoadCreate, centre: CentreDep) -> RoadOut:
 
 
 @router.get("/roads/{road_id}", dependencies=[Read], responses=ONE_ERRORS, tags=["registry"])
-async def get_road(road_id: str, centre: CentreDep) -> RoadOut:
+async def get_road(road_id: RoadId, centre: CentreDep) -> RoadOut:
     """One road."""
 
     async def query(session: AsyncSession) -> RoadRow:
@@ -158,7 +164,7 @@ async def get_road(road_id: str, centre: CentreDep) -> RoadOut:
 
 
 @router.patch("/roads/{road_id}", dependencies=[Write], responses=WRITE_ERRORS, tags=["registry"])
-async def update_road(road_id: str, body: RoadUpdate, centre: CentreDep) -> RoadOut:
+async def update_road(road_id: RoadId, body: RoadUpdate, centre: CentreDep) -> RoadOut:
     """Change a road's name, origin or heading."""
 
     async def change(session: AsyncSession) -> RoadRow:
@@ -180,7 +186,7 @@ async def update_road(road_id: str, body: RoadUpdate, centre: CentreDep) -> Road
     tags=["registry"],
 )
 async def delete_road(
-    road_id: str,
+    road_id: RoadId,
     centre: CentreDep,
     cascade: Annotated[
         bool,
@@ -212,7 +218,9 @@ async def delete_road(
     responses=WRITE_ERRORS,
     tags=["registry"],
 )
-async def generate_road_layout(road_id: str, body: LayoutRequest, centre: CentreDep) -> LayoutOut:
+async def generate_road_layout(
+    road_id: RoadId, body: LayoutRequest, centre: CentreDep
+) -> LayoutOut:
     """Generate a road's APs and subgrids from spacing, count and width (see the body).
 
     409 when the road already has APs or subgrids (unless ``replace``), or when a
@@ -322,7 +330,7 @@ async def create_ap(body: APCreate, centre: CentreDep) -> APOut:
 
 
 @router.get("/aps/{ap_id}", dependencies=[Read], responses=ONE_ERRORS, tags=["registry"])
-async def get_ap(ap_id: str, centre: CentreDep) -> APOut:
+async def get_ap(ap_id: ApId, centre: CentreDep) -> APOut:
     """One AP."""
 
     async def query(session: AsyncSession) -> APRow:
@@ -332,7 +340,7 @@ async def get_ap(ap_id: str, centre: CentreDep) -> APOut:
 
 
 @router.patch("/aps/{ap_id}", dependencies=[Write], responses=WRITE_ERRORS, tags=["registry"])
-async def update_ap(ap_id: str, body: APUpdate, centre: CentreDep) -> APOut:
+async def update_ap(ap_id: ApId, body: APUpdate, centre: CentreDep) -> APOut:
     """Change an AP: a new MAC, another road, or a new position (a moved AP)."""
 
     async def change(session: AsyncSession) -> APRow:
@@ -359,7 +367,7 @@ async def update_ap(ap_id: str, body: APUpdate, centre: CentreDep) -> APOut:
     responses=WRITE_ERRORS,
     tags=["registry"],
 )
-async def delete_ap(ap_id: str, centre: CentreDep) -> Response:
+async def delete_ap(ap_id: ApId, centre: CentreDep) -> Response:
     """Delete an AP; 409 while a subgrid uses it."""
 
     async def change(session: AsyncSession) -> None:
@@ -421,7 +429,7 @@ async def create_subgrid(body: SubgridCreate, centre: CentreDep) -> SubgridOut:
 
 
 @router.get("/subgrids/{subgrid_id}", dependencies=[Read], responses=ONE_ERRORS, tags=["registry"])
-async def get_subgrid(subgrid_id: str, centre: CentreDep) -> SubgridOut:
+async def get_subgrid(subgrid_id: SubgridId, centre: CentreDep) -> SubgridOut:
     """One subgrid, with the λ stored and the λ in force."""
 
     async def query(session: AsyncSession) -> SubgridRow:
@@ -433,7 +441,9 @@ async def get_subgrid(subgrid_id: str, centre: CentreDep) -> SubgridOut:
 @router.patch(
     "/subgrids/{subgrid_id}", dependencies=[Write], responses=WRITE_ERRORS, tags=["registry"]
 )
-async def update_subgrid(subgrid_id: str, body: SubgridUpdate, centre: CentreDep) -> SubgridOut:
+async def update_subgrid(
+    subgrid_id: SubgridId, body: SubgridUpdate, centre: CentreDep
+) -> SubgridOut:
     """Change a subgrid; a new λ0 clears the stored λ, so calibration restarts from it."""
 
     async def change(session: AsyncSession) -> SubgridRow:
@@ -471,7 +481,7 @@ async def update_subgrid(subgrid_id: str, body: SubgridUpdate, centre: CentreDep
     responses=WRITE_ERRORS,
     tags=["registry"],
 )
-async def delete_subgrid(subgrid_id: str, centre: CentreDep) -> Response:
+async def delete_subgrid(subgrid_id: SubgridId, centre: CentreDep) -> Response:
     """Delete a subgrid and its calibration history."""
 
     async def change(session: AsyncSession) -> None:

@@ -85,6 +85,13 @@ def test_registry_crud_conflicts_and_validation(database_url: str) -> None:
             "/v1/roads", content=b"{not json", headers={"Content-Type": "application/json"}
         )
         assert bad.status_code == 422
+        bad = c.post("/v1/roads", json={"id": "r2", "name": "nul\u0000byte"})
+        assert bad.status_code == 422
+        assert "body.name" in _detail(bad)
+        bad = c.get("/v1/roads/a%00b")
+        assert bad.status_code == 422
+        assert "path.road_id" in _detail(bad)
+        assert c.get("/v1/aps", params={"road_id": "x" * 65}).status_code == 422
         assert c.get("/v1/roads/nope").status_code == 404
         assert c.patch("/v1/roads/nope", json={"name": "x"}).status_code == 404
 

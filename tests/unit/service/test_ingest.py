@@ -86,6 +86,7 @@ def test_good_batch_feeds_the_engine(make_centre: type[Centre]) -> None:
         (batch(seq="3"), "bad_schema"),
         (batch(boot=-1), "bad_schema"),
         (batch(ap_id="NOPE"), "unknown_ap"),
+        (b"[" * 100_000 + b"]" * 100_000, "bad_json"),
     ],
 )
 def test_whole_batch_rejects(make_centre: type[Centre], payload: bytes, cause: str) -> None:
