@@ -39,7 +39,6 @@ def main() -> None:
         s_max=230.0,
         t_min=0.0,
         t_max=12.0,
-        sensitivity_dbm=-95.0,
     )
     tracker = ParticleTracker(road, TrackerConfig(particles=args.particles))
     start_s = rng.uniform(0, 200, args.vehicles)

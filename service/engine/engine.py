@@ -31,7 +31,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections import Counter, deque
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from enum import Enum
 
@@ -256,6 +256,8 @@ class Engine:
         self._open_heap: list[int] = []
         self._open_count = 0
         self._closed_through = -(2**62)
+        self._started = False
+        """Whether the clock has closed a window yet (before, no index is owed a visit)."""
         self._tracks: dict[Method, dict[str, _Track]] = {
             m: {} for m in self.methods if m is not Method.TRACKER
         }
@@ -401,20 +403,27 @@ class Engine:
         longer than ``track_idle_s`` are forgotten (checked every tenth of that time).
         """
         w, g = self.settings.window_s, self.settings.grace_s
-        fixes: list[PositionFix] = []
-        heap = self._open_heap
-        while heap and (heap[0] + 1) * w + g < now:
-            index = heapq.heappop(heap)
-            windows = self._open.pop(index)
-            self._open_count -= len(windows)
-            fixes.extend(self._close_index(index, windows))
         # The highest window index whose deadline has passed, opened or not.
         closed = math.floor((now - g) / w) - 1
         while (closed + 2) * w + g < now:
             closed += 1
         while (closed + 1) * w + g >= now:
             closed -= 1
-        self._closed_through = max(self._closed_through, closed)
+        fixes: list[PositionFix] = []
+        heap = self._open_heap
+        if self._trackers is None or not self._started:
+            indices: Iterable[int] = ()
+        else:
+            # With tracking every window index counts, heard or not: alive vehicles that
+            # nobody heard get a prediction.
+            indices = range(self._closed_through + 1, closed + 1)
+        for index in _merge(heap, closed, indices):
+            windows = self._open.pop(index, {})
+            self._open_count -= len(windows)
+            fixes.extend(self._close_index(index, windows))
+        if closed > self._closed_through:
+            self._closed_through = closed
+            self._started = True
         # Pruning walks every track: do it every tenth of the idle time (at most 5 s), so a
         # track is forgotten between track_idle_s and 1.1·track_idle_s after its last sample.
         if now - self._last_prune >= min(self.settings.track_idle_s / 10.0, 5.0):
@@ -464,7 +473,6 @@ class Engine:
     ) -> list[PositionFix]:
         trackers = self._trackers
         assert trackers is not None
-        trackers.set_sensitivity(self._rssi_floor)
         heard: dict[str, HeardWindow] = {}
         chosen: dict[str, tuple[_SubgridState, dict[str, str]]] = {}
         for (mac, ts, filtered, means), fixes in zip(closed, per_mac, strict=True):
@@ -493,7 +501,7 @@ class Engine:
                 else:
                     out.append(replace(fixes[method], filtered=estimate))
         silent_ts = (index + 0.5) * self.settings.window_s
-        silent = trackers.predict_silent(silent_ts, set(heard))
+        silent = trackers.predict_silent(silent_ts, set(heard), self.settings.track_idle_s)
         primary = next((m for m in self.methods if m is not Method.TRACKER), None)
         for mac in sorted(silent):
             road_id, subgrid_id, estimate = silent[mac]
@@ -501,7 +509,7 @@ class Engine:
             if last is None:
                 continue  # the subgrid left the registry since the vehicle was heard
             if primary is not None:
-                lam = state.info.lambda0 if primary.fixed else state.lam
+                lam = last.info.lambda0 if primary.fixed else last.lam
                 out.append(
                     PositionFix(
                         mac,
@@ -518,12 +526,12 @@ class Engine:
                         None,
                         {},
                         lam,
-                        state.info.a_dbm,
+                        last.info.a_dbm,
                         filtered=estimate,
                     )
                 )
             if Method.TRACKER in self.methods:
-                out.append(self._tracker_fix(mac, index, silent_ts, state, {}, {}, estimate))
+                out.append(self._tracker_fix(mac, index, silent_ts, last, {}, {}, estimate))
         return out
 
     def _tracker_fix(
@@ -704,7 +712,8 @@ class Engine:
 
         With tracking on, each road with a subgrid due also refits the tracker's radio
         model (:func:`~service.positioning.calibration.fit_road_radio`) from all its AP
-        pairs' samples in the calibration window.
+        pairs' samples in the calibration window; a road without a fit yet tries at every
+        call.
         """
         interval = self.settings.calibration_interval_s
         attempts = [
@@ -713,7 +722,11 @@ class Engine:
             if now - state.last_attempt >= interval
         ]
         if self._trackers is not None:
-            for road_id in sorted({self._subgrids[a.subgrid_id].info.road_id for a in attempts}):
+            due = {self._subgrids[a.subgrid_id].info.road_id for a in attempts}
+            # Until a road's first fit succeeds, try at every call: the tracker should not
+            # wait a whole interval on its assumed σ once the samples are there.
+            due |= {r.road_id for r in self.registry.roads if not self._trackers.has_fit(r.road_id)}
+            for road_id in sorted(due):
                 self._fit_road_radio(road_id, now)
         return attempts
 
@@ -723,6 +736,8 @@ class Engine:
         start = now - cfg.calibration_window_s
         aps = {ap.ap_id: ap for ap in self.registry.aps if ap.road_id == road_id}
         subgrids = [s.info for s in self._subgrids.values() if s.info.road_id == road_id]
+        if not subgrids:
+            return
         links = []
         for (rx, tx), samples in self._samples.items():
             if rx in aps and tx in aps:
@@ -779,3 +794,23 @@ class Engine:
             state.lam = result.lambda_in_force
         self.stats.calibrations["accepted" if result.accepted else "rejected"] += 1
         return CalibrationAttempt(subgrid_id, now, info.reference, peer_ids, result)
+
+
+def _merge(heap: list[int], closed: int, indices: Iterable[int]) -> Iterator[int]:
+    """Window indices up to ``closed`` in order: those opened (popped from ``heap``) and
+    those in ``indices``, each once."""
+    pending = iter(indices)
+    upcoming = next(pending, None)
+    while True:
+        opened = heap[0] if heap and heap[0] <= closed else None
+        if opened is None and upcoming is None:
+            return
+        if upcoming is None or (opened is not None and opened <= upcoming):
+            assert opened is not None
+            heapq.heappop(heap)
+            if upcoming == opened:
+                upcoming = next(pending, None)
+            yield opened
+        else:
+            yield upcoming
+            upcoming = next(pending, None)

@@ -29,6 +29,9 @@ from service.positioning.tracking import (
 
 CORRIDOR_MARGIN_M = 30.0
 """How far beyond the first and last APs a track may go along the road (m)."""
+MIN_SIGMA_DB = 0.5
+"""Shadowing σ is never taken below this (dB): radios report whole dB, and a fit on a
+perfect channel would otherwise claim certainty."""
 
 
 @dataclass(slots=True)
@@ -62,7 +65,6 @@ class RoadTrackers:
         self._ap_index: dict[str, dict[str, int]] = {}
         self._alive: dict[str, _Alive] = {}
         self._dirty = False
-        self._sensitivity: float | None = None
         self.registry = registry
         self.set_registry(registry)
 
@@ -89,11 +91,9 @@ class RoadTrackers:
         self._radio[road_id] = fit
         self._dirty = True
 
-    def set_sensitivity(self, floor_dbm: float) -> None:
-        """The weakest RSSI seen so far (dBm): the radios' reporting floor, from the data."""
-        if math.isfinite(floor_dbm) and floor_dbm != self._sensitivity:
-            self._sensitivity = floor_dbm
-            self._dirty = True
+    def has_fit(self, road_id: str) -> bool:
+        """Whether the road's radio parameters have been fitted yet."""
+        return road_id in self._radio
 
     def last_subgrid(self, key: str) -> str | None:
         """The subgrid a vehicle was last heard in, if it is alive."""
@@ -127,7 +127,7 @@ class RoadTrackers:
         if fit is not None:
             lam = np.full(len(aps), fit.lam)
             a_dbm = a_dbm + np.array([fit.offsets_db.get(ap.ap_id, 0.0) for ap in aps])
-            sigma = np.full(len(aps), fit.sigma_db)
+            sigma = np.full(len(aps), max(fit.sigma_db, MIN_SIGMA_DB))
         u = (math.cos(road.heading_rad), math.sin(road.heading_rad))
         ap_s = np.empty(len(aps))
         ap_t = np.empty(len(aps))
@@ -146,7 +146,6 @@ class RoadTrackers:
             s_max=float(ap_s.max()) + CORRIDOR_MARGIN_M,
             t_min=float(ap_t.min()),
             t_max=float(ap_t.max()),
-            sensitivity_dbm=self._sensitivity,
         )
         return model, index
 
@@ -180,9 +179,10 @@ class RoadTrackers:
         return estimates
 
     def predict_silent(
-        self, ts: float, heard: set[str]
+        self, ts: float, heard: set[str], idle_s: float
     ) -> dict[str, tuple[str, str, TrackEstimate]]:
-        """Predictions at ``ts`` for alive vehicles not heard in this window.
+        """Predictions at ``ts`` for alive vehicles not heard in this window: heard within
+        ``idle_s`` before it, but not in it.
 
         Returns per vehicle its road, last subgrid and the predicted estimate.
         """
@@ -190,7 +190,7 @@ class RoadTrackers:
             self.set_registry(self.registry)
         by_road: dict[str, dict[str, WindowReading]] = {}
         for key, alive in self._alive.items():
-            if key in heard or ts <= alive.last_heard:
+            if key in heard or not ts - idle_s <= alive.last_heard < ts:
                 continue
             by_road.setdefault(alive.road_id, {})[key] = WindowReading(ts, [], [], [])
         out: dict[str, tuple[str, str, TrackEstimate]] = {}

@@ -11,18 +11,22 @@ travel direction (m/s, ``0 ≤ v ≤ speed_max_mps``: roads here are one-way, st
 position across the road (m, inside the AP corridor).
 
 Motion over ``Δt`` seconds: acceleration ``a ~ N(0, accel_sigma²)`` clipped to
-``±accel_max``; ``v' = clip(v + a·Δt, 0, v_max)``; ``s' = s + (v + v')/2·Δt``;
-``t' = t + N(0, lateral_sigma²·Δt)``, kept inside the corridor. With ``v`` clipped at 0 a
-decelerating vehicle's particles gather at standstill, so stops are represented.
+``±accel_max``; ``v' = clip(v + a·Δt, 0, v_max)``; ``s' = s + (v + v')/2·Δt`` plus a small
+random walk (``position_sigma``); ``t' = t + N(0, lateral_sigma²·Δt)``, kept inside the
+corridor. With ``v`` clipped at 0 a decelerating vehicle's particles gather at standstill,
+so stops are represented (the reported speed is the weighted median, 0 when stopped).
 
-Measurement of one window: per AP that heard the vehicle, the mean RSSI of its ``n``
-samples (dBm) with ``r ~ N(A − 10·λ·log10 d, σ²/n)``, and for every AP that heard it and
-every AP within the detection range that did not, the per-window detection probability
-``P(d)`` (heard: ``log P(d)``; silent: ``log(1 − P(d))``). The plain mean is used rather
-than the Gaussian filter, whose output sits about +0.70σ above the mean and would read as
-a range error. ``A``, ``λ`` and ``σ`` per AP come from the caller (the engine takes them
-from calibration: λ fitted without the filter's bias, σ from the calibration residuals).
-``P(d)`` is a :class:`DetectionModel` estimated from the data as tracks accumulate.
+Measurement of one window: per AP that heard the vehicle (its ``max_heard`` strongest),
+the mean RSSI of its ``n`` samples (dBm) with
+``r ~ N(A − 10·λ·log10 d, σ²/n + (systematic_fraction·σ)²)``: the second term is the part of
+the error that more samples do not remove (what calibration leaves unexplained). And for
+every AP that heard it and the ``max_silent`` nearest that did not, the per-window
+detection probability ``P(d)`` (heard: ``log P(d)``; silent: ``log(1 − P(d))``). The plain
+mean is used rather than the Gaussian filter, whose output sits about +0.70σ above the
+mean and would read as a range error. ``A`` (with each AP's gain offset), ``λ`` and ``σ``
+come from the caller (the engine fits them from the road's AP-to-AP samples, without the
+filter's bias); ``P(d)`` is a :class:`DetectionModel` estimated from the data as tracks
+accumulate.
 
 A window in which no AP heard the vehicle is a prediction only: silence everywhere mostly
 means the vehicle sent no frame, which says nothing about where it is.
@@ -53,8 +57,6 @@ _BINS = 560
 """Up to L = 4.6, d = 200 m; farther distances use the last bin."""
 _CHUNK = 32
 """Vehicles per chunk of the likelihood: keeps its arrays in cache."""
-_N_MAX = 4
-"""Sample counts above this share the truncation table of this count."""
 _L_FLOOR = 2.0 * math.log10(0.5)
 """``L`` of the minimum distance (0.5 m): nearer particles count as that far."""
 
@@ -98,27 +100,6 @@ def _strongest(window: WindowReading, limit: int) -> list[tuple[int, float, int]
         readings.sort(key=lambda item: -item[1])
         del readings[limit:]
     return readings
-
-
-def log_ndtr(z: FloatArray) -> FloatArray:
-    """``log Φ(z)`` of the standard normal CDF, elementwise, without underflow.
-
-    Abramowitz & Stegun 7.1.26 for ``erfc`` on x ≥ 0 in log form (absolute error of
-    erfc below 1.5e-7; in the far lower tail the log is within 0.1%, e.g. at z = −8),
-    with ``erfc(−x) = 2 − erfc(x)``.
-    """
-    x = -z / math.sqrt(2.0)
-    ax = np.abs(x)
-    t = 1.0 / (1.0 + 0.3275911 * ax)
-    poly = t * (
-        0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429)))
-    )
-    log_erfc_abs = np.log(poly) - ax * ax
-    # Φ(z) = erfc(x)/2; for x < 0, erfc(x) = 2 − erfc(|x|).
-    result: FloatArray = np.where(
-        x >= 0.0, log_erfc_abs, np.log(np.maximum(2.0 - np.exp(log_erfc_abs), 1e-300))
-    ) - math.log(2.0)
-    return result
 
 
 @dataclass(frozen=True, slots=True)
@@ -176,27 +157,32 @@ class DetectionModel:
     A histogram over distance bins of ``bin_m`` metres, estimated from the data: each
     update counts, for every AP within range of a well-localised track, whether it heard
     the vehicle. Each bin starts from ``prior_weight`` pseudo-observations of ``prior``
-    (a weak start, soon outweighed by data); probabilities are kept inside
-    ``[floor, 1 − floor]`` so that no single reading is ever impossible.
+    (a weak start, soon outweighed by data). The rates are made non-increasing with
+    distance (weighted pool-adjacent-violators: hearing never gets likelier farther
+    away), which keeps the noise of sparse bins and of imperfect position estimates from
+    carving false edges; they are kept inside ``[floor, 1 − floor]`` so that no single
+    reading is ever impossible.
     """
 
     bin_m: float = 2.0
     max_m: float = 200.0
     prior: float = 0.5
     prior_weight: float = 2.0
-    floor: float = 0.02
+    floor: float = 0.05
     heard: FloatArray = field(init=False)
     total: FloatArray = field(init=False)
+    _rates: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         bins = math.ceil(self.max_m / self.bin_m)
         self.heard = np.full(bins, self.prior * self.prior_weight)
         self.total = np.full(bins, self.prior_weight)
+        self._rates = np.full(bins, self.prior)
 
     def probability(self, distance_m: FloatArray) -> FloatArray:
         """``P(heard | d)`` for an array of distances (m)."""
         index = np.minimum((distance_m / self.bin_m).astype(np.intp), len(self.total) - 1)
-        p: FloatArray = np.clip(self.heard / self.total, self.floor, 1.0 - self.floor)[index]
+        p: FloatArray = self._rates[index]
         return p
 
     def observe(self, distance_m: FloatArray, heard: BoolArray) -> None:
@@ -204,6 +190,29 @@ class DetectionModel:
         index = np.minimum((distance_m / self.bin_m).astype(np.intp), len(self.total) - 1)
         np.add.at(self.total, index, 1.0)
         np.add.at(self.heard, index, heard.astype(np.float64))
+        self._rates = np.clip(
+            _non_increasing(self.heard / self.total, self.total), self.floor, 1.0 - self.floor
+        )
+
+
+def _non_increasing(values: FloatArray, weights: FloatArray) -> FloatArray:
+    """The weighted least-squares non-increasing fit of ``values`` (pool adjacent
+    violators)."""
+    means: list[float] = []
+    sizes: list[float] = []
+    counts: list[int] = []
+    for value, weight in zip(values.tolist(), weights.tolist(), strict=True):
+        means.append(value)
+        sizes.append(weight)
+        counts.append(1)
+        while len(means) > 1 and means[-2] < means[-1]:
+            weight_sum = sizes[-2] + sizes[-1]
+            merged = (means[-2] * sizes[-2] + means[-1] * sizes[-1]) / weight_sum
+            count = counts[-2] + counts[-1]
+            del means[-1], sizes[-1], counts[-1]
+            means[-1], sizes[-1], counts[-1] = merged, weight_sum, count
+    fitted: FloatArray = np.repeat(np.array(means), counts)
+    return fitted
 
 
 @dataclass(frozen=True, slots=True)
@@ -227,8 +236,6 @@ class RoadModel:
     s_max: float
     t_min: float
     t_max: float
-    sensitivity_dbm: float | None = None
-    """The weakest RSSI the APs report (dBm): heard readings are censored below it."""
 
     @property
     def v(self) -> tuple[float, float]:
@@ -475,24 +482,12 @@ class ParticleTracker:
         return s, v_new, np.clip(t, road.t_min, road.t_max)
 
     def _table(self) -> Float32Array:
-        """One table over bins of ``L = log10(d²)`` (float32), in three parts.
-
-        Heard, per AP i and sample count n (capped at :data:`_N_MAX`), at
-        ``(i·N_MAX + n − 1)·BINS``: ``log P(d) − n·log Φ((μ_i(d) − floor)/σ_i)`` (without
-        a floor the truncation term is 0); then silent, ``log(1 − P(d))``; then zeros, for
-        the padding of rows with fewer APs.
-        """
-        road = self.road
+        """One table over bins of ``L = log10(d²)`` (float32), in three parts: heard,
+        ``log P(d)``; silent, ``log(1 − P(d))``; zeros, for the padding of rows with fewer
+        APs."""
         d = np.sqrt(10.0 ** (_L0 + _DL * (np.arange(_BINS) + 0.5)))
         p = self.detection.probability(d)
-        n = np.arange(1, _N_MAX + 1, dtype=np.float64)
-        if road.sensitivity_dbm is None:
-            trunc = np.zeros((len(road.ap_s), 1, _BINS))
-        else:
-            mu = road.a_dbm[:, None] - 10.0 * road.lam[:, None] * np.log10(d)[None, :]
-            trunc = log_ndtr((mu - road.sensitivity_dbm) / road.sigma_db[:, None])[:, None, :]
-        heard = np.log(p)[None, None, :] - n[None, :, None] * trunc
-        table: Float32Array = np.concatenate([heard.ravel(), np.log1p(-p), np.zeros(_BINS)]).astype(
+        table: Float32Array = np.concatenate([np.log(p), np.log1p(-p), np.zeros(_BINS)]).astype(
             np.float32
         )
         return table
@@ -506,12 +501,12 @@ class ParticleTracker:
         (along the road from the cloud's mean, within ``detection_range_m``) enter, as the
         columns of one (vehicles × particles × APs) array, worked in float32 and in chunks
         of vehicles so that it stays in cache. Distances enter as ``L = log10(d²)``; the
-        detection and truncation terms come from :meth:`_table`.
+        detection terms come from :meth:`_table`.
         """
         cfg, road = self.config, self.road
         table = self._table()
-        silent_base = len(road.ap_s) * _N_MAX * _BINS
-        zero_base = silent_base + _BINS
+        silent_base = _BINS
+        zero_base = 2 * _BINS
         rows = len(windows)
         picked = [_strongest(w, cfg.max_heard) for w in windows]
         lengths = np.array([len(p) for p in picked], dtype=np.intp)
@@ -529,9 +524,7 @@ class ParticleTracker:
         rssi = np.array([f[1] for f in flat])
         samples = np.array([f[2] for f in flat], dtype=np.float64)
         index[row_of, col_of] = aps
-        base[row_of, col_of] = (
-            aps * _N_MAX + np.clip(samples, 1, _N_MAX).astype(np.intp) - 1
-        ) * _BINS
+        base[row_of, col_of] = 0  # the heard part of the table
         # r − μ = (r − A) + 5·λ·L; weight −n/(2σ²).
         offset[row_of, col_of] = rssi - road.a_dbm[aps]
         slope[row_of, col_of] = 5.0 * road.lam[aps]
@@ -602,10 +595,10 @@ class ParticleTracker:
     ) -> None:
         """Count, for well-localised heard windows, which APs in range heard the vehicle.
 
-        Only estimates within 3 m (``std_m``) count, so that the distances are known.
+        Only estimates within 2 m (``std_m``) count, so that the distances are known.
         """
         road = self.road
-        good = rows[std[rows] <= 3.0]
+        good = rows[std[rows] <= 2.0]
         if not len(good):
             return
         d = np.hypot(

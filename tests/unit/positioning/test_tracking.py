@@ -13,7 +13,6 @@ from service.positioning.tracking import (
     RoadModel,
     TrackerConfig,
     WindowReading,
-    log_ndtr,
 )
 
 A_DBM = -40.0
@@ -23,7 +22,7 @@ AP_S = np.concatenate([np.arange(11) * 20.0, np.arange(11) * 20.0])
 AP_T = np.concatenate([np.zeros(11), np.full(11, 12.0)])
 
 
-def road(sensitivity: float | None = -95.0, heading: float = 0.0) -> RoadModel:
+def road(heading: float = 0.0) -> RoadModel:
     n = len(AP_S)
     return RoadModel(
         origin=(100.0, -50.0),
@@ -37,7 +36,6 @@ def road(sensitivity: float | None = -95.0, heading: float = 0.0) -> RoadModel:
         s_max=230.0,
         t_min=0.0,
         t_max=12.0,
-        sensitivity_dbm=sensitivity,
     )
 
 
@@ -71,16 +69,6 @@ def test_config_validation() -> None:
         TrackerConfig(max_heard=0)
 
 
-def test_log_ndtr_matches_the_normal_cdf() -> None:
-    z = np.array([-30.0, -8.0, -3.0, -1.0, 0.0, 0.5, 2.0, 6.0])
-    expected = [math.log(0.5 * math.erfc(-v / math.sqrt(2))) for v in z]
-    got = log_ndtr(z)
-    assert got[2:] == pytest.approx(expected[2:], rel=1e-5, abs=1e-7)
-    assert got[1] == pytest.approx(expected[1], rel=1e-3)
-    assert math.isfinite(got[0])
-    assert got[0] == pytest.approx(-0.5 * 30**2 - math.log(30 * math.sqrt(2 * math.pi)), rel=1e-3)
-
-
 def test_road_frame_round_trip() -> None:
     model = road(heading=0.7)
     x, y = model.to_site(12.0, 5.0)
@@ -88,15 +76,20 @@ def test_road_frame_round_trip() -> None:
     assert model.v == pytest.approx((-math.sin(0.7), math.cos(0.7)))
 
 
-def test_detection_model_learns_from_counts() -> None:
+def test_detection_model_learns_from_counts_and_never_rises_with_distance() -> None:
+    """98 heard at 10 m, 98 missed at 150 m, on a prior of 0.5 (2 pseudo-counts a bin).
+    The fit is non-increasing: the near bins pool with the 10 m bin, (5·1 + 99)/(5·2 + 100),
+    and everything from 150 m on pools with the 24 empty bins beyond, (1 + 24)/(100 + 48)."""
     model = DetectionModel()
     assert model.probability(np.array([10.0]))[0] == pytest.approx(0.5)
     model.observe(np.full(98, 10.0), np.array([True] * 98))
     model.observe(np.full(98, 150.0), np.array([False] * 98))
-    p = model.probability(np.array([10.0, 150.0, 1e6]))
-    assert p[0] == pytest.approx(0.98)  # clipped to 1 − floor
-    assert p[1] == pytest.approx(0.02)
-    assert p[2] == pytest.approx(0.5)  # beyond the last bin: the last bin, no data yet
+    p = model.probability(np.array([1.0, 10.0, 80.0, 150.0, 1e6]))
+    assert p[0] == p[1] == pytest.approx(104 / 110)
+    assert p[2] == pytest.approx(0.5)
+    assert p[3] == p[4] == pytest.approx(25 / 148)
+    model.observe(np.full(10_000, 150.0), np.array([False] * 10_000))
+    assert model.probability(np.array([150.0]))[0] == pytest.approx(0.05)  # the floor
 
 
 def test_noiseless_readings_converge_to_the_truth() -> None:
@@ -157,7 +150,7 @@ def test_same_seed_same_estimates_and_capacity_grows() -> None:
 
 
 def test_start_without_hint_near_the_strongest_ap_or_anywhere() -> None:
-    tracker = ParticleTracker(road(sensitivity=None), TrackerConfig(seed=6, max_silent=0))
+    tracker = ParticleTracker(road(), TrackerConfig(seed=6, max_silent=0))
     # Heard only by the AP at s = 140, t = 0: the new track starts around it.
     one = tracker.step({"a": WindowReading(0.0, [7], [-50.0], [1])})["a"]
     assert abs(one.s - 140.0) < 15.0
@@ -202,7 +195,7 @@ def test_detection_is_learnt_from_well_localised_windows() -> None:
     assert tracker.detection.total.sum() > before
     near = tracker.detection.probability(np.array([10.0, 70.0]))
     assert near[0] >= 0.75  # every AP within 40 m heard it (against a prior of 0.5)
-    assert near[1] <= 0.25  # none beyond
+    assert near[1] <= 0.35  # none beyond, pooled with the far bins' prior
 
 
 def test_set_road_takes_new_parameters() -> None:
