@@ -79,7 +79,9 @@ class RateLimitedLog:
         self._last: dict[str, float] = {}
         self._suppressed: Counter[str] = Counter()
 
-    def warning(self, key: str, now: float, message: str, *args: object) -> bool:
+    def warning(
+        self, key: str, now: float, message: str, *args: object, exc_info: bool = False
+    ) -> bool:
         """Log ``message`` for ``key`` unless it was logged less than the interval ago."""
         last = self._last.get(key)
         if last is not None and now - last < self._interval:
@@ -88,9 +90,9 @@ class RateLimitedLog:
         self._last[key] = now
         suppressed = self._suppressed.pop(key, 0)
         if suppressed:
-            self._log.warning(message + " (%d more since the last report)", *args, suppressed)
-        else:
-            self._log.warning(message, *args)
+            message += " (%d more since the last report)"
+            args = (*args, suppressed)
+        self._log.warning(message, *args, exc_info=exc_info)
         return True
 
 
@@ -328,9 +330,7 @@ class Centre:
         self.apply_registry(registry)
         self.started_at = self.clock()
         self.last_advance = self.started_at
-        stack = contextlib.AsyncExitStack()
-        await stack.__aenter__()
-        self._stack = stack
+        stack = self._stack = contextlib.AsyncExitStack()
         try:
             history_task = asyncio.create_task(self.history.run(), name="history writer")
             stack.push_async_callback(
@@ -387,15 +387,12 @@ class Centre:
         owned = self.settings.owned_roads
         if owned is not None:
             keep = set(owned)
+            subgrids = tuple(s for s in registry.subgrids if s.road_id in keep)
             registry = Registry(
                 tuple(r for r in registry.roads if r.road_id in keep),
                 tuple(a for a in registry.aps if a.road_id in keep),
-                tuple(s for s in registry.subgrids if s.road_id in keep),
-                {
-                    sid: g
-                    for sid, g in registry.geometry.items()
-                    if any(s.subgrid_id == sid and s.road_id in keep for s in registry.subgrids)
-                },
+                subgrids,
+                {s.subgrid_id: registry.geometry[s.subgrid_id] for s in subgrids},
             )
         self.engine.set_registry(registry)
         self._engine_aps = frozenset(a.ap_id for a in registry.aps)
@@ -484,14 +481,10 @@ class Centre:
         stats.observations += accepted
         for cause, count in rejected.items():
             stats.rejected[cause] += count
+            # An example only when it cannot belong to another cause of this batch.
+            example = f": {report.errors[0]}" if len(rejected) == 1 and report.errors else ""
             self._reject_log.warning(
-                cause,
-                now,
-                "rejected %d observations of AP %s (%s): %s",
-                count,
-                ap_id,
-                cause,
-                report.errors[0] if report.errors else cause,
+                cause, now, "rejected %d observations of AP %s (%s)%s", count, ap_id, cause, example
             )
         return report
 
@@ -534,8 +527,9 @@ class Centre:
                     listener(fixes)
                 except Exception:
                     name = getattr(listener, "__qualname__", type(listener).__qualname__)
-                    if self._listener_log.warning(name, now, "fix listener %s failed", name):
-                        log.exception("fix listener %s failed", name)
+                    self._listener_log.warning(
+                        name, now, "fix listener %s failed", name, exc_info=True
+                    )
         if now - self._last_latest_prune >= 5.0:
             self._last_latest_prune = now
             horizon = now - self.settings.vehicles_recent_s
@@ -560,8 +554,7 @@ class Centre:
             try:
                 self.advance(now)
             except Exception:
-                if errors.warning("advance", now, "closing windows failed"):
-                    log.exception("closing windows failed")
+                errors.warning("advance", now, "closing windows failed", exc_info=True)
             await asyncio.sleep(interval)
 
     # -- calibration -----------------------------------------------------------------

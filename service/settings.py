@@ -2,7 +2,7 @@
 
 Values come from, highest precedence first: command-line flags (``rssi-centre serve
 --port 8080``, passed in as keyword arguments), environment variables with the prefix
-``RSSI_`` (``RSSI_PORT=8080``), a ``.env`` file is *not* read, and the defaults below.
+``RSSI_`` (``RSSI_PORT=8080``), and the defaults below (no ``.env`` file is read).
 List settings take either a JSON array or a comma-separated string, in the environment
 and on the command line alike: ``RSSI_WRITE_TOKENS=tok1,tok2``.
 
