@@ -20,8 +20,8 @@ What is measured (and how):
 * The patent's claims: recalibration improves ranging by about 36% over the fixed model,
   and the fusion improves positioning by about 42% over the three-point weighted centroid.
   Each improvement is ``1 − error(method) / error(baseline)`` of the means; the verdict is
-  "reproduced" when the measured improvement reaches the claim, "partly" when it goes the
-  claimed way but falls short, "not reproduced" otherwise.
+  "reproduced" when the measured improvement reaches the claim, "partly" when it reaches
+  at least half of it, "not reproduced" otherwise.
 
 Outputs in ``--out``: ``summary.json`` (every figure), ``windows.csv`` (one row per window
 and method and clamp setting), ``calibrations.csv``, and the plots ``error_cdf.png``,
@@ -251,6 +251,7 @@ class Evaluation:
     claims: dict[str, dict[str, Any]]
     calibration: dict[str, Any]
     tracking: dict[str, Any] = field(default_factory=dict)
+    settings: dict[str, Any] = field(default_factory=dict)
     rows: list[dict[str, Any]] = field(repr=False, default_factory=list)
     lambda_series: dict[str, list[float]] = field(repr=False, default_factory=dict)
 
@@ -270,11 +271,13 @@ class Evaluation:
             "claims": self.claims,
             "calibration": self.calibration,
             "tracking": self.tracking,
+            "engine_settings": self.settings,
         }
 
 
 def _verdict(improvement: float, claim: float) -> str:
-    if not math.isfinite(improvement) or improvement <= 0:
+    """``reproduced`` at or above the claim, ``partly`` from half of it, otherwise not."""
+    if not math.isfinite(improvement) or improvement < claim / 2:
         return "not reproduced"
     return "reproduced" if improvement >= claim else "partly"
 
@@ -509,6 +512,20 @@ def evaluate(
         rows=[row for s in scored.values() for row in s.rows],
         lambda_series=lambda_series,
         tracking=tracking,
+        settings={
+            "window_s": settings.window_s,
+            "grace_s": settings.grace_s,
+            "calibration_interval_s": settings.calibration_interval_s,
+            "calibration_window_s": settings.calibration_window_s,
+            "calibration_filter": (
+                None
+                if settings.calibration_filter_bounds is None
+                else [
+                    settings.calibration_filter_bounds.k_lo,
+                    settings.calibration_filter_bounds.k_hi,
+                ]
+            ),
+        },
     )
 
 
@@ -574,6 +591,12 @@ def format_report(result: Evaluation) -> str:
         f"scenario {result.scenario}, seed {result.seed}: {result.observations:,} observations, "
         f"{result.windows:,} windows, {result.elapsed_s:.1f} s "
         f"({result.engine_obs_per_s:,.0f} engine observations/s)",
+        "calibration filter: "
+        + (
+            "off (plain means)"
+            if result.settings.get("calibration_filter") is None
+            else "bounds {0[0]}, {0[1]}".format(result.settings["calibration_filter"])
+        ),
         "",
         "Ranging, relative error |d̂ − d|/d per (window, AP):",
         f"  recalibrated λ  mean {result.ranging['recalibrated']['mean']:.3f}  "
@@ -771,6 +794,13 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     )
     parser.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     parser.add_argument(
+        "--calibration-filter",
+        choices=("on", "off"),
+        default="on",
+        help="the Gaussian filter in λ calibration (ALGORITHM.md, default on); 'off' takes "
+        "plain means, an ablation that shows what the filter's bias costs",
+    )
+    parser.add_argument(
         "--out",
         type=Path,
         default=None,
@@ -789,7 +819,10 @@ def run_cli(argv: Sequence[str] | None = None) -> int:
     except ScenarioError as exc:
         sys.stderr.write(f"rssi-centre evaluate: {exc}\n")
         return 2
-    result = evaluate(scenario, args.seed)
+    settings = None
+    if args.calibration_filter == "off":
+        settings = EngineSettings(tracking=True, calibration_filter_bounds=None)
+    result = evaluate(scenario, args.seed, settings)
     out = args.out or Path("evaluation-out") / scenario.name
     written = write_outputs(result, out)
     sys.stdout.write(

@@ -18,8 +18,9 @@ so stops are represented (the reported speed is the weighted median, 0 when stop
 
 Measurement of one window: per AP that heard the vehicle (its ``max_heard`` strongest),
 the mean RSSI of its ``n`` samples (dBm) with
-``r ~ N(A − 10·λ·log10 d, σ²/n + (systematic_fraction·σ)²)``: the second term is the part of
-the error that more samples do not remove (what calibration leaves unexplained). And for
+``r ~ N(A − 10·λ·log10 d, σ²/n + (systematic_fraction·σ)² + systematic_min²)``: the last
+terms are the part of the error that more samples do not remove (what calibration leaves
+unexplained). And for
 every AP that heard it and the ``max_silent`` nearest that did not, the per-window
 detection probability ``P(d)`` (heard: ``log P(d)``; silent: ``log(1 − P(d))``). The plain
 mean is used rather than the Gaussian filter, whose output sits about +0.70σ above the
@@ -123,6 +124,9 @@ class TrackerConfig:
     systematic_fraction: float = 0.2
     """RSSI error per reading that more samples do not reduce, as a fraction of σ: what
     the calibration's λ and offsets leave unexplained (their errors grow with σ)."""
+    systematic_min_db: float = 0.5
+    """The part of that error that does not shrink with σ (dB): whole-dB readings, and a
+    λ that follows a drifting channel a calibration window late."""
     detection_range_m: float = 60.0
     max_heard: int = 10
     max_silent: int = 6
@@ -529,9 +533,9 @@ class ParticleTracker:
         offset[row_of, col_of] = rssi - road.a_dbm[aps]
         slope[row_of, col_of] = 5.0 * road.lam[aps]
         # σ²/n shrinks with the samples of a window; what the calibration could not tell
-        # (offset and λ error) does not: (fraction·σ)² stays.
+        # (offset and λ error) does not: (fraction·σ)² + min² stays.
         sigma2 = road.sigma_db[aps] ** 2
-        variance = sigma2 / samples + cfg.systematic_fraction**2 * sigma2
+        variance = sigma2 / samples + cfg.systematic_fraction**2 * sigma2 + cfg.systematic_min_db**2
         weight[row_of, col_of] = -0.5 / variance
         if k:
             heard_mask = np.zeros((rows, len(road.ap_s)), dtype=bool)

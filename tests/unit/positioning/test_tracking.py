@@ -108,13 +108,19 @@ def test_noiseless_readings_converge_to_the_truth() -> None:
 
 
 def test_a_stopped_vehicle_is_reported_stopped() -> None:
+    """A vehicle standing at s = 90 m for 40 windows of 3 dB readings: over the last ten,
+    the reported speed (the particles' weighted median) is 0 or below walking pace in
+    most of them (noise moves the cloud now and then)."""
     rng = np.random.default_rng(3)
     tracker = ParticleTracker(road(), TrackerConfig(seed=2))
-    for n in range(40):
-        estimate = tracker.step({"car": reading(90.0, 4.0, float(n), 3.0, rng)})["car"]
-    assert estimate.speed < 0.3
-    assert estimate.s == pytest.approx(90.0, abs=1.5)
-    assert estimate.t == pytest.approx(4.0, abs=3.0)  # across the road the APs tell less
+    estimates = [
+        tracker.step({"car": reading(90.0, 4.0, float(n), 3.0, rng)})["car"] for n in range(40)
+    ]
+    speeds = [e.speed for e in estimates[-10:]]
+    assert sum(speed < 0.5 for speed in speeds) >= 7
+    assert float(np.median(speeds)) < 0.1
+    assert estimates[-1].s == pytest.approx(90.0, abs=1.5)
+    assert estimates[-1].t == pytest.approx(4.0, abs=3.0)  # across the road the APs tell less
 
 
 def test_silent_windows_predict_forward_with_growing_uncertainty() -> None:
