@@ -19,7 +19,7 @@
   const STALE_S = 10; // a vehicle unheard this long is drawn faded
   const FORGET_S = 60; // ... and this long, removed
   const TRUTH_FORGET_S = 5;
-  const AP_HEARD_S = 15; // without aps_online: an AP in a fix this recently is online
+  const AP_HEARD_S = 15; // an AP in a fix this recently is "heard" (when not online)
   const RATE_WINDOW_S = 10; // fixes/s over this window
   const HEALTH_EVERY_MS = 5000;
   const SUBGRIDS_EVERY_MS = 10000;
@@ -428,22 +428,24 @@
     return { value: sg.lambda0, initial: true, text: `${fmt(sg.lambda0, 2)} (λ0, not calibrated)` };
   }
 
+  // online: its agent holds a liveliness token (health's aps_online); heard: no token
+  // (or no report of tokens), but it is in a recent fix, e.g. an agent posting over HTTP;
+  // offline: neither; unknown: the centre reports no tokens and the AP is not heard.
   function apStatus(id) {
-    if (state.apsOnline) return state.apsOnline.has(id) ? "online" : "offline";
+    if (state.apsOnline && state.apsOnline.has(id)) return "online";
     const heard = state.apHeardAt.get(id);
-    return heard !== undefined && now() - heard < AP_HEARD_S ? "online" : "unknown";
+    if (heard !== undefined && now() - heard < AP_HEARD_S) return "heard";
+    return state.apsOnline ? "offline" : "unknown";
   }
 
   function updateApCount() {
-    let online = 0;
-    let known = 0;
-    for (const ap of state.aps.values()) {
-      const status = apStatus(ap.id);
-      if (status === "online") online += 1;
-      if (status !== "unknown") known += 1;
-    }
+    const count = { online: 0, heard: 0, offline: 0, unknown: 0 };
+    for (const ap of state.aps.values()) count[apStatus(ap.id)] += 1;
     const total = state.aps.size;
-    $("aps-online").textContent = total === 0 ? "–" : state.apsOnline || known ? `${online}/${total}` : `?/${total}`;
+    const el = $("aps-online");
+    el.textContent = total === 0 ? "–" : state.apsOnline ? `${count.online}/${total}` : `?/${total}`;
+    el.title = `${count.online} online (liveliness) · ${count.heard} heard in fixes only · ${count.offline} offline`;
+    $("legend-heard").hidden = count.heard === 0;
   }
 
   function selectedVehicle() {
@@ -1041,20 +1043,18 @@
     $("fix-rate").textContent = (state.arrivals.length / span).toFixed(1);
     $("last-message-age").textContent =
       state.lastMessageAt === null ? "no fix yet" : `last fix ${age(t - state.lastMessageAt)} ago`;
-    let removed = false;
     for (const [mac, v] of state.vehicles) {
       if (t - v.seenAt > FORGET_S) {
         removeVehicleEls(v);
         state.vehicles.delete(mac);
         if (state.selected === mac && !ONLY_MAC) state.selected = null;
-        removed = true;
       }
     }
     updateList();
     const v = selectedVehicle();
     if (v && v.last) $("sel-age").textContent = `${age(t - v.seenAt)} · ts ${new Date(v.last.ts * 1000).toLocaleTimeString()}`;
-    // AP states without aps_online come from fixes and age out; stale vehicles fade.
-    invalidate(false, removed || !state.apsOnline);
+    // "heard" AP states come and go with the fixes; stale vehicles fade.
+    invalidate(false, true);
   }
 
   // -- interaction ------------------------------------------------------------------------
