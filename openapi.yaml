@@ -1479,6 +1479,11 @@ components:
         y:
           type: number
           title: Y
+        online:
+          type: boolean
+          title: Online
+          description: Its agent holds a zenoh liveliness token now.
+          default: false
       type: object
       required:
       - id
@@ -1549,6 +1554,31 @@ components:
       type: object
       title: APUpdate
       description: 'Fields to change (a moved AP: new ``x``, ``y``); absent fields keep their value.'
+    AgentsHealth:
+      properties:
+        registered:
+          type: integer
+          title: Registered
+          description: APs in the registry.
+        owned:
+          type: integer
+          title: Owned
+          description: APs on the roads this centre positions.
+        online:
+          type: integer
+          title: Online
+          description: APs whose agent is online (liveliness).
+        owned_online:
+          type: integer
+          title: Owned Online
+          description: Owned APs online.
+      type: object
+      required:
+      - registered
+      - owned
+      - online
+      - owned_online
+      title: AgentsHealth
     CalibrationHealth:
       properties:
         accepted:
@@ -1893,6 +1923,18 @@ components:
           $ref: '#/components/schemas/CalibrationHealth'
         history:
           $ref: '#/components/schemas/HistoryHealth'
+        aps_online:
+          items:
+            type: string
+          type: array
+          title: Aps Online
+          description: Ids of the APs whose agent is online, sorted.
+        agents:
+          $ref: '#/components/schemas/AgentsHealth'
+        zenoh:
+          $ref: '#/components/schemas/ZenohHealth'
+        websocket:
+          $ref: '#/components/schemas/WebSocketHealth'
       type: object
       required:
       - status
@@ -1903,6 +1945,10 @@ components:
       - ingest
       - calibrations
       - history
+      - aps_online
+      - agents
+      - zenoh
+      - websocket
       title: HealthOut
     HistoryHealth:
       properties:
@@ -1952,9 +1998,16 @@ components:
         sequence_gaps:
           type: integer
           title: Sequence Gaps
+          description: Batches found missing (seq jumps).
         sequence_recovered:
           type: integer
           title: Sequence Recovered
+          description: Missing batches that came later.
+        sequence_duplicates:
+          type: integer
+          title: Sequence Duplicates
+          description: Batches received again.
+          default: 0
       type: object
       required:
       - batches
@@ -2529,6 +2582,132 @@ components:
       - since
       - vehicles
       title: VehicleList
+    WebSocketHealth:
+      properties:
+        clients:
+          type: integer
+          title: Clients
+          description: Connected now.
+          default: 0
+        connected:
+          type: integer
+          title: Connected
+          description: Accepted since start.
+          default: 0
+        refused:
+          type: integer
+          title: Refused
+          description: 'Refused: token or filters.'
+          default: 0
+        sent:
+          type: integer
+          title: Sent
+          default: 0
+        dropped:
+          type: integer
+          title: Dropped
+          description: Fixes dropped for slow clients.
+          default: 0
+        queued:
+          type: integer
+          title: Queued
+          default: 0
+        queue_size:
+          type: integer
+          title: Queue Size
+          description: Queue bound per client.
+          default: 0
+      type: object
+      title: WebSocketHealth
+    ZenohHealth:
+      properties:
+        enabled:
+          type: boolean
+          title: Enabled
+        mode:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Mode
+        session_open:
+          type: boolean
+          title: Session Open
+          default: false
+        routers:
+          type: integer
+          title: Routers
+          description: Routers the session is connected to.
+          default: 0
+        peers:
+          type: integer
+          title: Peers
+          description: Peers the session is connected to.
+          default: 0
+        clients:
+          type: integer
+          title: Clients
+          description: Clients (agents) connected to it.
+          default: 0
+        subscriptions:
+          type: integer
+          title: Subscriptions
+          description: Observation keys subscribed.
+          default: 0
+        batches_received:
+          type: integer
+          title: Batches Received
+          default: 0
+        queue_depth:
+          type: integer
+          title: Queue Depth
+          description: Batches waiting to be ingested.
+          default: 0
+        queue_capacity:
+          type: integer
+          title: Queue Capacity
+          default: 0
+        queue_dropped:
+          type: integer
+          title: Queue Dropped
+          description: 'Batches dropped: queue full.'
+          default: 0
+        batches_missed:
+          type: integer
+          title: Batches Missed
+          description: Batches lost beyond the agents' recovery caches.
+          default: 0
+        fixes_offered:
+          type: integer
+          title: Fixes Offered
+          description: Fixes handed to the publisher.
+          default: 0
+        puts:
+          type: integer
+          title: Puts
+          description: Fixes and probe commands put.
+          default: 0
+        publish_queue:
+          type: integer
+          title: Publish Queue
+          default: 0
+        publish_dropped:
+          type: integer
+          title: Publish Dropped
+          default: 0
+        publish_errors:
+          type: integer
+          title: Publish Errors
+          default: 0
+        probes_sent:
+          type: integer
+          title: Probes Sent
+          description: Probe commands sent to APs.
+          default: 0
+      type: object
+      required:
+      - enabled
+      title: ZenohHealth
+      description: 'The zenoh bus: its session and counters (all 0 when zenoh is off).'
   securitySchemes:
     bearer:
       type: http

@@ -234,20 +234,41 @@ def check_observation(raw: object) -> tuple[Observation | None, str, str]:
     return Observation.model_construct(mac=mac, rssi=rssi, ts=ts), "", ""
 
 
-def decode_batch(payload: bytes | str | dict[str, Any]) -> DecodedBatch:
-    """Decode and validate one batch: the envelope as a whole, each observation alone.
+_ENVELOPE_KEYS = frozenset({"v", "ap_id", "boot", "seq", "sent_at", "obs"})
+_OBSERVATION_KEYS = frozenset({"mac", "rssi", "ts"})
+_CANONICAL_MAC_RE = re.compile(r"[0-9a-f]{2}(?::[0-9a-f]{2}){5}")
+_AP_ID_FULL_RE = re.compile(AP_ID_PATTERN.removeprefix("^").removesuffix("$"))
+_MAC_CACHE_SIZE = 65_536
+_canonical_macs: set[str] = set()
+"""MACs already seen in canonical form (bounded; cleared when full): the decoder's
+fast path checks membership instead of matching the pattern again."""
 
-    Raises :class:`BatchRejectedError` when the envelope is unusable (causes ``bad_json``,
-    ``bad_version``, ``bad_schema``); otherwise returns the batch with its valid
-    observations, MACs normalised, and the invalid ones counted by cause.
+
+@dataclass(slots=True)
+class RawBatch:
+    """A batch whose envelope was valid, with its good observations as plain tuples.
+
+    :func:`decode_raw_batch` builds it for the centre's ingest, which needs no model per
+    observation; :func:`decode_batch` wraps the same result in :class:`ObservationBatch`.
     """
-    if isinstance(payload, dict):
-        raw = payload
-    else:
-        try:
-            raw = json.loads(payload)
-        except (UnicodeDecodeError, ValueError) as exc:
-            raise BatchRejectedError("bad_json", f"payload is not UTF-8 JSON: {exc}") from None
+
+    ap_id: str
+    boot: int
+    seq: int
+    sent_at: float
+    obs: list[tuple[str, float, float]]
+    """``(mac, rssi dBm, ts)`` of each valid observation, MAC normalised, in batch order."""
+    rejected: Counter[str] = field(default_factory=Counter)
+    errors: list[str] = field(default_factory=list)
+
+
+def _is_finite_number(value: object) -> bool:
+    cls = type(value)
+    return (cls is float or cls is int) and value - value == 0  # type: ignore[operator]
+
+
+def _envelope(raw: object) -> tuple[str, int, int, float, list[Any]]:
+    """The envelope's fields, or :class:`BatchRejectedError` (pydantic's message)."""
     if not isinstance(raw, dict):
         raise BatchRejectedError("bad_schema", "a batch must be a JSON object")
     version = raw.get("v")
@@ -255,28 +276,94 @@ def decode_batch(payload: bytes | str | dict[str, Any]) -> DecodedBatch:
         raise BatchRejectedError(
             "bad_version", f"schema version {version!r} is not supported (this side speaks 1)"
         )
+    ap_id = raw.get("ap_id")
+    boot = raw.get("boot")
+    seq = raw.get("seq")
+    sent_at = raw.get("sent_at")
+    obs = raw.get("obs")
+    if (
+        raw.keys() == _ENVELOPE_KEYS
+        and type(ap_id) is str
+        and _AP_ID_FULL_RE.fullmatch(ap_id) is not None
+        and type(boot) is int
+        and boot >= 0
+        and type(seq) is int
+        and seq >= 0
+        and _is_finite_number(sent_at)
+        and type(obs) is list
+    ):
+        # The common case, checked by hand: the same rules as _Envelope, ten times faster.
+        return ap_id, boot, seq, float(sent_at), obs  # type: ignore[arg-type]
     try:
         envelope = _Envelope.model_validate(raw)
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "batch"
         raise BatchRejectedError("bad_schema", f"{where}: {first['msg']}") from None
-    good: list[Observation] = []
+    return envelope.ap_id, envelope.boot, envelope.seq, envelope.sent_at, envelope.obs
+
+
+def decode_raw_batch(payload: bytes | str | dict[str, Any]) -> RawBatch:
+    """:func:`decode_batch`'s checks, with the good observations as ``(mac, rssi, ts)``."""
+    if isinstance(payload, dict):
+        raw: object = payload
+    else:
+        try:
+            raw = json.loads(payload)
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise BatchRejectedError("bad_json", f"payload is not UTF-8 JSON: {exc}") from None
+    ap_id, boot, seq, sent_at, items = _envelope(raw)
+    good: list[tuple[str, float, float]] = []
+    append = good.append
     rejected: Counter[str] = Counter()
     errors: list[str] = []
-    for index, item in enumerate(envelope.obs):
+    canonical = _canonical_macs
+    for index, item in enumerate(items):
+        if type(item) is dict and item.keys() == _OBSERVATION_KEYS:
+            mac = item["mac"]
+            rssi = item["rssi"]
+            ts = item["ts"]
+            # Fast path: a canonical MAC, a float RSSI in range (NaN fails), a finite float ts.
+            if (
+                type(rssi) is float
+                and RSSI_MIN_DBM <= rssi <= RSSI_MAX_DBM
+                and type(ts) is float
+                and ts - ts == 0.0
+                and type(mac) is str
+            ):
+                if mac in canonical:
+                    append((mac, rssi, ts))
+                    continue
+                if _CANONICAL_MAC_RE.fullmatch(mac) is not None:
+                    if len(canonical) >= _MAC_CACHE_SIZE:
+                        canonical.clear()
+                    canonical.add(mac)
+                    append((mac, rssi, ts))
+                    continue
         observation, cause, why = check_observation(item)
         if observation is None:
             rejected[cause] += 1
             errors.append(f"obs[{index}]: {why}")
         else:
-            good.append(observation)
+            append((observation.mac, observation.rssi, observation.ts))
+    return RawBatch(ap_id, boot, seq, sent_at, good, rejected, errors)
+
+
+def decode_batch(payload: bytes | str | dict[str, Any]) -> DecodedBatch:
+    """Decode and validate one batch: the envelope as a whole, each observation alone.
+
+    Raises :class:`BatchRejectedError` when the envelope is unusable (causes ``bad_json``,
+    ``bad_version``, ``bad_schema``); otherwise returns the batch with its valid
+    observations, MACs normalised, and the invalid ones counted by cause.
+    """
+    raw = decode_raw_batch(payload)
+    construct = Observation.model_construct
     batch = ObservationBatch.model_construct(
         v=SCHEMA_VERSION,
-        ap_id=envelope.ap_id,
-        boot=envelope.boot,
-        seq=envelope.seq,
-        sent_at=envelope.sent_at,
-        obs=good,
+        ap_id=raw.ap_id,
+        boot=raw.boot,
+        seq=raw.seq,
+        sent_at=raw.sent_at,
+        obs=[construct(mac=mac, rssi=rssi, ts=ts) for mac, rssi, ts in raw.obs],
     )
-    return DecodedBatch(batch, rejected, errors)
+    return DecodedBatch(batch, raw.rejected, raw.errors)

@@ -2,15 +2,18 @@
 
 :func:`create_app` builds everything; the app's lifespan opens the database, applies the
 migrations, starts the :class:`~service.runtime.Centre` (engine, history writer, advance
-loop, calibration, pruning and registry timers) and, on shutdown (SIGTERM, Ctrl-C), stops
-them in reverse order and closes the database.
+loop, calibration, pruning and registry timers), then the zenoh bus
+(:class:`~service.adapters.zenoh_bus.ZenohBus`) and the live fan-out of fixes to the
+WebSocket hub and zenoh, and on shutdown (SIGTERM, Ctrl-C) stops them in reverse order:
+zenoh is undeclared and closed before the event loop ends, then the centre, then the
+database. The dashboard is served at ``/``, Prometheus metrics at ``/metrics``.
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import AsyncIterator
-from contextlib import asynccontextmanager
+from contextlib import AsyncExitStack, asynccontextmanager
 from importlib.metadata import version
 from typing import Any
 
@@ -18,8 +21,11 @@ import yaml
 from fastapi import FastAPI
 from fastapi.routing import APIRoute
 
+from service.adapters import metrics, ws
+from service.adapters.fanout import FixFanout, FixSink
 from service.adapters.http import operations, registry
 from service.adapters.http.auth import TokenAuth
+from service.adapters.http.dashboard import mount_dashboard
 from service.adapters.http.errors import install_error_handlers
 from service.adapters.sql.migrate import upgrade
 from service.adapters.sql.session import Database
@@ -51,19 +57,31 @@ def create_app(settings: CentreSettings) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         database = Database(settings.database_url, settings.database_timeout_s)
         log.info("database %s", database.display_url())
-        try:
+        async with AsyncExitStack() as stack:
+            stack.push_async_callback(database.dispose)
             if settings.migrate_on_start:
                 await upgrade(database)
             centre = Centre(settings, database)
             await centre.start()
+            stack.push_async_callback(centre.stop)
             app.state.centre = centre
+            hub: ws.WebSocketHub = app.state.hub
+            centre.feed = hub
+            app.state.metrics = metrics.metrics_registry(centre, hub)
+            sinks: list[FixSink] = [hub.offer]
+            if settings.zenoh_enabled:
+                # Imported here: an app without zenoh (tests, `openapi`) never loads it.
+                from service.adapters.zenoh_bus import ZenohBus
+
+                bus = ZenohBus(settings, centre)
+                await bus.start()
+                stack.push_async_callback(bus.stop)
+                sinks.append(bus.publish)
+            stack.callback(centre.add_fix_listener(FixFanout(sinks)))
             try:
                 yield
             finally:
                 log.info("stopping")
-                await centre.stop()
-        finally:
-            await database.dispose()
 
     app = FastAPI(
         title="RSSI road positioning centre",
@@ -82,9 +100,13 @@ def create_app(settings: CentreSettings) -> FastAPI:
     )
     app.state.settings = settings
     app.state.auth = TokenAuth(settings.read_tokens, settings.write_tokens)
+    app.state.hub = ws.WebSocketHub(settings.ws_queue_size)
     install_error_handlers(app)
     app.include_router(registry.router)
     app.include_router(operations.router)
+    app.include_router(ws.router)
+    app.include_router(metrics.router)
+    mount_dashboard(app)
     return app
 
 

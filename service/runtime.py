@@ -6,13 +6,18 @@
   whenever it changes (:meth:`Centre.apply_registry`, or the refresh timer for changes
   made by another centre sharing the database);
 * the ingest path, :meth:`Centre.ingest_batch`, the one function every transport calls
-  (``POST /v1/observations`` now, the zenoh subscriber later): it decodes a batch with
-  :func:`ap_agent.wire.decode_batch`, drops unknown APs and duplicate batches, checks
+  (``POST /v1/observations`` and the zenoh subscriber): it decodes a batch with
+  :func:`ap_agent.wire.decode_raw_batch`, drops unknown APs and duplicate batches, checks
   each capture time against the clock, feeds the engine, and counts every reject by cause;
 * the advance loop, closing due windows every ``advance_interval_s`` and handing each batch
-  of fixes to the fix listeners (:meth:`Centre.add_fix_listener`): the history writer
-  now, the WebSocket hub and the zenoh publisher later;
-* the calibration timer, persisting every attempt and each accepted λ;
+  of fixes to the fix listeners (:meth:`Centre.add_fix_listener`): the history writer,
+  the WebSocket hub and the zenoh publisher;
+* the calibration timer, persisting every attempt and each accepted λ and telling the
+  calibration listeners (:meth:`Centre.add_calibration_listener`: the zenoh bus sends
+  the next round's probe commands);
+* the registry listeners (:meth:`Centre.add_registry_listener`: the zenoh bus follows
+  the owned APs' keys), and what a transport reports for health
+  (:attr:`Centre.transport`: APs online, queue and link counters);
 * the history writer (:class:`HistoryWriter`) and the pruning timer.
 
 Everything here runs on one event loop thread: the engine is single-threaded, and
@@ -36,7 +41,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any, Protocol
 
-from ap_agent.wire import BatchRejectedError, decode_batch
+from ap_agent.wire import BatchRejectedError, decode_raw_batch
 from service.adapters.fixjson import history_row
 from service.adapters.sql import repository
 from service.adapters.sql.models import CalibrationRow
@@ -68,6 +73,37 @@ class FixListener(Protocol):
     """Receives every batch of fixes the engine emits, on the event loop; must not block."""
 
     def __call__(self, fixes: Sequence[PositionFix], /) -> None: ...
+
+
+class CalibrationListener(Protocol):
+    """Receives the attempts of each timer round, on the event loop; must not block."""
+
+    def __call__(self, attempts: Sequence[CalibrationAttempt], /) -> None: ...
+
+
+class RegistryListener(Protocol):
+    """Told, on the event loop, whenever the engine gets a new registry; must not block."""
+
+    def __call__(self, registry: Registry, /) -> None: ...
+
+
+class Transport(Protocol):
+    """What a transport (the zenoh bus) reports about the agents and itself."""
+
+    @property
+    def aps_online(self) -> frozenset[str]:
+        """Ids of the APs whose agents hold a liveliness token now."""
+        ...
+
+    def status(self) -> dict[str, Any]:
+        """Counters and state for ``/v1/health`` (JSON-ready)."""
+        ...
+
+
+class StatusReporter(Protocol):
+    """A part of the app (the WebSocket hub) with counters for ``/v1/health``."""
+
+    def status(self) -> dict[str, Any]: ...
 
 
 class RateLimitedLog:
@@ -311,6 +347,14 @@ class Centre:
         self.calibrations_dropped = 0
         self._calibration_lock = asyncio.Lock()
         self._listeners: list[FixListener] = []
+        self._calibration_listeners: list[CalibrationListener] = []
+        self._registry_listeners: list[RegistryListener] = []
+        self.transport: Transport | None = None
+        """Set by the zenoh bus while it runs; health and the AP routes read it."""
+        self.feed: StatusReporter | None = None
+        """Set by the WebSocket hub; health reads it."""
+        self.calibration_attempts: Counter[tuple[str, bool]] = Counter()
+        """Attempts per ``(subgrid_id, accepted)`` since start, timer and manual."""
         self._listener_log = RateLimitedLog(log)
         self._reject_log = RateLimitedLog(log)
         self._engine_aps: frozenset[str] = frozenset()
@@ -397,6 +441,36 @@ class Centre:
         self.engine.set_registry(registry)
         self._engine_aps = frozenset(a.ap_id for a in registry.aps)
         self._all_aps = frozenset(a.ap_id for a in self.registry.aps)
+        for listener in tuple(self._registry_listeners):
+            try:
+                listener(registry)
+            except Exception:
+                name = getattr(listener, "__qualname__", type(listener).__qualname__)
+                self._listener_log.warning(
+                    name, self.clock(), "registry listener %s failed", name, exc_info=True
+                )
+
+    @property
+    def aps_online(self) -> frozenset[str]:
+        """Ids of the APs whose agents are online (liveliness), as the transport sees it."""
+        return frozenset() if self.transport is None else self.transport.aps_online
+
+    @property
+    def owned_aps(self) -> frozenset[str]:
+        """Ids of the APs this centre positions (all registered APs without owned_roads)."""
+        return self._engine_aps
+
+    def add_registry_listener(self, listener: RegistryListener) -> Callable[[], None]:
+        """Call ``listener`` with the engine's registry now and on every change; returns
+        its remover."""
+        self._registry_listeners.append(listener)
+        listener(self.engine.registry)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                self._registry_listeners.remove(listener)
+
+        return remove
 
     async def reload_registry(self) -> bool:
         """Load the registry from the database and apply it if it changed; True if it did."""
@@ -439,13 +513,12 @@ class Centre:
         now = self.clock() if now is None else now
         stats = self.ingest_stats
         try:
-            decoded = decode_batch(payload)
+            batch = decode_raw_batch(payload)
         except BatchRejectedError as exc:
             return self._reject_batch(None, exc.cause, exc.detail, now)
         except RecursionError:
             # json.loads gives up on absurdly deep nesting with RecursionError, not ValueError.
             return self._reject_batch(None, "bad_json", "payload nests too deeply", now)
-        batch = decoded.batch
         ap_id = batch.ap_id
         if ap_id not in self._engine_aps:
             if ap_id in self._all_aps:
@@ -455,15 +528,15 @@ class Centre:
         if self.sequences.check(ap_id, batch.boot, batch.seq) is SeqVerdict.DUPLICATE:
             why = f"batch (boot {batch.boot}, seq {batch.seq}) of AP {ap_id!r} was seen before"
             return self._reject_batch(ap_id, "duplicate", why, now)
-        report = IngestReport(ap_id, len(batch.obs), 0, Counter(decoded.rejected))
-        report.errors.extend(decoded.errors[:_MAX_REPORT_ERRORS])
+        report = IngestReport(ap_id, len(batch.obs), 0, batch.rejected)
+        report.errors.extend(batch.errors[:_MAX_REPORT_ERRORS])
         skew = self.settings.max_clock_skew_s
         observe = self.engine.observe
         accepted = 0
         rejected = report.rejected
-        for observation in batch.obs:
-            ts = observation.ts
-            if abs(ts - now) > skew:
+        lo, hi = now - skew, now + skew
+        for mac, rssi, ts in batch.obs:
+            if not lo <= ts <= hi:
                 rejected["clock_skew"] += 1
                 if len(report.errors) < _MAX_REPORT_ERRORS:
                     report.errors.append(
@@ -471,7 +544,7 @@ class Centre:
                         f"(limit ±{skew:g} s)"
                     )
                 continue
-            cause = observe(ap_id, observation.mac, observation.rssi, ts)
+            cause = observe(ap_id, mac, rssi, ts)
             if cause is None:
                 accepted += 1
             else:
@@ -582,6 +655,16 @@ class Centre:
         self.calibrations_persisted += 1
         return attempt, (rows[0] if rows else None)
 
+    def add_calibration_listener(self, listener: CalibrationListener) -> Callable[[], None]:
+        """Call ``listener`` with the attempts of every timer round; returns its remover."""
+        self._calibration_listeners.append(listener)
+
+        def remove() -> None:
+            with contextlib.suppress(ValueError):
+                self._calibration_listeners.remove(listener)
+
+        return remove
+
     def _queue_attempt(
         self, attempt: CalibrationAttempt, trigger: str, logged: bool = False
     ) -> None:
@@ -595,6 +678,7 @@ class Centre:
 
     def _log_attempt(self, attempt: CalibrationAttempt, trigger: str) -> None:
         result = attempt.result
+        self.calibration_attempts[(attempt.subgrid_id, result.accepted)] += 1
         if result.accepted:
             log.info(
                 "subgrid %s calibrated (%s): λ = %.3f", attempt.subgrid_id, trigger, result.lam
@@ -640,6 +724,19 @@ class Centre:
                 attempts = []
             for attempt in attempts:
                 self._queue_attempt(attempt, "timer")
+            if attempts:
+                for listener in tuple(self._calibration_listeners):
+                    try:
+                        listener(attempts)
+                    except Exception:
+                        name = getattr(listener, "__qualname__", type(listener).__qualname__)
+                        self._listener_log.warning(
+                            name,
+                            self.clock(),
+                            "calibration listener %s failed",
+                            name,
+                            exc_info=True,
+                        )
             await self._persist_calibrations()
             await asyncio.sleep(tick)
 
@@ -689,6 +786,7 @@ class Centre:
         lag = max(0.0, now - self.last_advance)
         engine_ok = lag < max(1.0, 10 * self.settings.advance_interval_s)
         stats = self.engine.stats
+        online = self.aps_online
         return {
             "status": "ok" if database["ok"] and engine_ok else "degraded",
             "time": now,
@@ -711,6 +809,7 @@ class Centre:
                 "rejected": dict(sorted(self.ingest_stats.rejected.items())),
                 "sequence_gaps": self.sequences.gaps,
                 "sequence_recovered": self.sequences.recovered,
+                "sequence_duplicates": self.sequences.duplicates,
             },
             "calibrations": {
                 "accepted": stats.calibrations["accepted"],
@@ -727,4 +826,13 @@ class Centre:
                 "failing": self.history.state.failing,
                 "error": self.history.state.last_error,
             },
+            "aps_online": sorted(online),
+            "agents": {
+                "registered": len(self._all_aps),
+                "owned": len(self._engine_aps),
+                "online": len(online),
+                "owned_online": len(online & self._engine_aps),
+            },
+            "zenoh": {"enabled": False} if self.transport is None else self.transport.status(),
+            "websocket": {} if self.feed is None else self.feed.status(),
         }

@@ -390,6 +390,49 @@ class CentreSettings(BaseSettings):
             )
         ),
     ] = None
+    zenoh_queue_size: Annotated[
+        int,
+        Field(
+            ge=1,
+            description=(
+                "Observation batches received on zenoh and waiting to be ingested, at most; "
+                "beyond it new batches are dropped (and counted)."
+            ),
+        ),
+    ] = 20_000
+    zenoh_history_samples: Annotated[
+        int,
+        Field(
+            ge=1,
+            description=(
+                "Batches asked of each agent's cache when it (or this centre) joins late or "
+                "restarts; de-duplicated on (ap_id, boot, seq)."
+            ),
+        ),
+    ] = 1000
+    zenoh_publish_fixes: Annotated[
+        bool,
+        Field(description="Publish every fix on zenoh, on {key_prefix}/v1/pos/{mac}."),
+    ] = True
+    zenoh_publish_queue_size: Annotated[
+        int,
+        Field(
+            ge=1,
+            description=(
+                "Fixes and probe commands waiting for the zenoh publisher, at most; beyond "
+                "it the oldest are dropped (and counted)."
+            ),
+        ),
+    ] = 200_000
+    zenoh_probes: Annotated[
+        bool,
+        Field(
+            description=(
+                "At each calibration round, ask every calibrated subgrid's peer APs to "
+                "transmit probe frames ({key_prefix}/v1/probe/{ap_id})."
+            )
+        ),
+    ] = True
     key_prefix: Annotated[
         str,
         Field(

@@ -144,6 +144,9 @@ class APOut(BaseModel):
     road_id: str
     x: float
     y: float
+    online: Annotated[bool, Field(description="Its agent holds a zenoh liveliness token now.")] = (
+        False
+    )
 
 
 # -- subgrids ------------------------------------------------------------------------------
@@ -408,8 +411,9 @@ class IngestHealth(BaseModel):
         dict[str, int],
         Field(description="Rejects by cause: batches for batch causes, else observations."),
     ]
-    sequence_gaps: int
-    sequence_recovered: int
+    sequence_gaps: Annotated[int, Field(description="Batches found missing (seq jumps).")]
+    sequence_recovered: Annotated[int, Field(description="Missing batches that came later.")]
+    sequence_duplicates: Annotated[int, Field(description="Batches received again.")] = 0
 
 
 class CalibrationHealth(BaseModel):
@@ -429,6 +433,48 @@ class HistoryHealth(BaseModel):
     error: str | None
 
 
+class AgentsHealth(BaseModel):
+    registered: Annotated[int, Field(description="APs in the registry.")]
+    owned: Annotated[int, Field(description="APs on the roads this centre positions.")]
+    online: Annotated[int, Field(description="APs whose agent is online (liveliness).")]
+    owned_online: Annotated[int, Field(description="Owned APs online.")]
+
+
+class ZenohHealth(BaseModel):
+    """The zenoh bus: its session and counters (all 0 when zenoh is off)."""
+
+    enabled: bool
+    mode: str | None = None
+    session_open: bool = False
+    routers: Annotated[int, Field(description="Routers the session is connected to.")] = 0
+    peers: Annotated[int, Field(description="Peers the session is connected to.")] = 0
+    clients: Annotated[int, Field(description="Clients (agents) connected to it.")] = 0
+    subscriptions: Annotated[int, Field(description="Observation keys subscribed.")] = 0
+    batches_received: int = 0
+    queue_depth: Annotated[int, Field(description="Batches waiting to be ingested.")] = 0
+    queue_capacity: int = 0
+    queue_dropped: Annotated[int, Field(description="Batches dropped: queue full.")] = 0
+    batches_missed: Annotated[
+        int, Field(description="Batches lost beyond the agents' recovery caches.")
+    ] = 0
+    fixes_offered: Annotated[int, Field(description="Fixes handed to the publisher.")] = 0
+    puts: Annotated[int, Field(description="Fixes and probe commands put.")] = 0
+    publish_queue: int = 0
+    publish_dropped: int = 0
+    publish_errors: int = 0
+    probes_sent: Annotated[int, Field(description="Probe commands sent to APs.")] = 0
+
+
+class WebSocketHealth(BaseModel):
+    clients: Annotated[int, Field(description="Connected now.")] = 0
+    connected: Annotated[int, Field(description="Accepted since start.")] = 0
+    refused: Annotated[int, Field(description="Refused: token or filters.")] = 0
+    sent: int = 0
+    dropped: Annotated[int, Field(description="Fixes dropped for slow clients.")] = 0
+    queued: int = 0
+    queue_size: Annotated[int, Field(description="Queue bound per client.")] = 0
+
+
 class HealthOut(BaseModel):
     status: Annotated[
         Literal["ok", "degraded"],
@@ -441,6 +487,12 @@ class HealthOut(BaseModel):
     ingest: IngestHealth
     calibrations: CalibrationHealth
     history: HistoryHealth
+    aps_online: Annotated[
+        list[str], Field(description="Ids of the APs whose agent is online, sorted.")
+    ]
+    agents: AgentsHealth
+    zenoh: ZenohHealth
+    websocket: WebSocketHealth
 
 
 def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:

@@ -65,8 +65,15 @@ def road_out(row: RoadRow) -> RoadOut:
     )
 
 
-def ap_out(row: APRow) -> APOut:
-    return APOut(id=row.id, mac=row.mac, road_id=row.road_id, x=row.x, y=row.y)
+def ap_out(row: APRow, centre: Centre) -> APOut:
+    return APOut(
+        id=row.id,
+        mac=row.mac,
+        road_id=row.road_id,
+        x=row.x,
+        y=row.y,
+        online=row.id in centre.aps_online,
+    )
 
 
 def subgrid_out(row: SubgridRow, centre: Centre) -> SubgridOut:
@@ -289,7 +296,7 @@ async def generate_road_layout(
     road, aps, subgrids = await change_registry(centre, change)
     return LayoutOut(
         road=road_out(road),
-        aps=[ap_out(a) for a in aps],
+        aps=[ap_out(a, centre) for a in aps],
         subgrids=[subgrid_out(s, centre) for s in subgrids],
     )
 
@@ -304,7 +311,7 @@ async def list_aps(centre: CentreDep, road_id: RoadFilter = None) -> list[APOut]
     async def query(session: AsyncSession) -> list[APRow]:
         return list(await repository.list_aps(session, road_id))
 
-    return [ap_out(r) for r in await read(centre, query)]
+    return [ap_out(r, centre) for r in await read(centre, query)]
 
 
 @router.post(
@@ -326,7 +333,7 @@ async def create_ap(body: APCreate, centre: CentreDep) -> APOut:
         session.add(row)
         return row
 
-    return ap_out(await change_registry(centre, change))
+    return ap_out(await change_registry(centre, change), centre)
 
 
 @router.get("/aps/{ap_id}", dependencies=[Read], responses=ONE_ERRORS, tags=["registry"])
@@ -336,7 +343,7 @@ async def get_ap(ap_id: ApId, centre: CentreDep) -> APOut:
     async def query(session: AsyncSession) -> APRow:
         return await _ap(session, ap_id)
 
-    return ap_out(await read(centre, query))
+    return ap_out(await read(centre, query), centre)
 
 
 @router.patch("/aps/{ap_id}", dependencies=[Write], responses=WRITE_ERRORS, tags=["registry"])
@@ -357,7 +364,7 @@ async def update_ap(ap_id: ApId, body: APUpdate, centre: CentreDep) -> APOut:
             setattr(row, name, value)
         return row
 
-    return ap_out(await change_registry(centre, change))
+    return ap_out(await change_registry(centre, change), centre)
 
 
 @router.delete(

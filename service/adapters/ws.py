@@ -1,0 +1,176 @@
+"""The live feed: ``/v1/ws/positions?mac=...&road=...`` streams every fix as JSON.
+
+:class:`WebSocketHub` is a sink of :class:`~service.adapters.fanout.FixFanout` (the fix
+listener that serializes each fix once for every consumer). Each client has a bounded
+deque of ``ws_queue_size`` messages and a sender task; :meth:`WebSocketHub.offer` only
+appends (on the event loop, never waiting), so a slow client cannot slow the engine or
+the other clients: when its deque is full it loses its oldest messages, counted per client
+and in total. A receive task per client notices a close or a vanished peer at once and
+ends the sender.
+
+Authentication as for REST reads (``service.adapters.http.auth``): ``Authorization:
+Bearer ...`` or, for browsers, ``?token=...``; a refused client is closed with 1008
+before the handshake completes (HTTP 403).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, Query, WebSocket, WebSocketDisconnect, status
+
+from ap_agent.wire import is_valid_ap_id, normalise_mac
+from service.adapters.fanout import EncodedFix
+from service.adapters.http.auth import TokenAuth
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(eq=False, slots=True)
+class Client:
+    """One WebSocket subscriber: its filters, its bounded queue and its counters."""
+
+    mac: str | None
+    road: str | None
+    capacity: int
+    queue: deque[str] = field(default_factory=deque)
+    wake: asyncio.Event = field(default_factory=asyncio.Event)
+    sent: int = 0
+    dropped: int = 0
+
+
+class WebSocketHub:
+    """Every connected client; offers each fix to those whose filters match."""
+
+    def __init__(self, queue_size: int) -> None:
+        self.queue_size = queue_size
+        self.clients: set[Client] = set()
+        self.connected = 0
+        self.sent = 0
+        self.dropped = 0
+        self.refused = 0
+
+    def offer(self, encoded: Sequence[EncodedFix]) -> None:
+        """Queue each fix for every client that wants it; full queues lose their oldest."""
+        for client in self.clients:
+            queue = client.queue
+            was_empty = not queue
+            mac, road = client.mac, client.road
+            capacity = client.capacity
+            for fix, text in encoded:
+                if (mac is None or fix.mac == mac) and (road is None or fix.road_id == road):
+                    if len(queue) >= capacity:
+                        queue.popleft()
+                        client.dropped += 1
+                        self.dropped += 1
+                    queue.append(text)
+            if was_empty and queue:
+                client.wake.set()
+
+    __call__ = offer
+
+    async def serve(self, websocket: WebSocket, mac: str | None, road: str | None) -> None:
+        """Accept the client and stream to it until it goes away (or the app stops)."""
+        await websocket.accept()
+        client = Client(mac, road, self.queue_size)
+        self.clients.add(client)
+        self.connected += 1
+        sender = asyncio.create_task(self._send(websocket, client), name="ws sender")
+        receiver = asyncio.create_task(self._receive(websocket), name="ws receiver")
+        try:
+            await asyncio.wait({sender, receiver}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            self.clients.discard(client)
+            for task in (sender, receiver):
+                task.cancel()
+            for task in (sender, receiver):
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+            if client.dropped:
+                log.info(
+                    "WebSocket client left after %d fixes sent, %d dropped (too slow)",
+                    client.sent,
+                    client.dropped,
+                )
+
+    async def _send(self, websocket: WebSocket, client: Client) -> None:
+        queue = client.queue
+        wake = client.wake
+        while True:
+            while not queue:
+                wake.clear()
+                await wake.wait()
+            text = queue.popleft()
+            await websocket.send_text(text)
+            client.sent += 1
+            self.sent += 1
+
+    @staticmethod
+    async def _receive(websocket: WebSocket) -> None:
+        # Whatever the client sends is ignored; a close (or a lost connection) ends it.
+        while True:
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+
+    def status(self) -> dict[str, Any]:
+        """Counters for ``/v1/health``."""
+        return {
+            "clients": len(self.clients),
+            "connected": self.connected,
+            "refused": self.refused,
+            "sent": self.sent,
+            "dropped": self.dropped,
+            "queued": sum(len(c.queue) for c in self.clients),
+            "queue_size": self.queue_size,
+        }
+
+
+router = APIRouter()
+
+
+def _bearer(websocket: WebSocket) -> str | None:
+    header = websocket.headers.get("authorization", "")
+    scheme, _, credentials = header.partition(" ")
+    if scheme.lower() == "bearer" and credentials.strip():
+        return credentials.strip()
+    return None
+
+
+@router.websocket("/v1/ws/positions")
+async def ws_positions(
+    websocket: WebSocket,
+    mac: Annotated[str | None, Query(max_length=32)] = None,
+    road: Annotated[str | None, Query(max_length=64)] = None,
+    token: Annotated[str | None, Query(max_length=256)] = None,
+) -> None:
+    """Every fix as one JSON text message (the REST fix), optionally only one vehicle's
+    (``mac``, any common notation, or its pseudonym) or one road's (``road``)."""
+    hub: WebSocketHub = websocket.app.state.hub
+    auth: TokenAuth = websocket.app.state.auth
+    try:
+        auth.check(_bearer(websocket) or token or None, write=False)
+    except HTTPException as exc:
+        hub.refused += 1
+        await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason=str(exc.detail))
+        return
+    wanted_mac: str | None = None
+    if mac is not None:
+        try:
+            wanted_mac = normalise_mac(mac)
+        except ValueError as exc:
+            hub.refused += 1
+            await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason=f"mac: {exc}")
+            return
+    if road is not None and not is_valid_ap_id(road):
+        hub.refused += 1
+        await websocket.close(code=status.WS_1008_POLICY_VIOLATION, reason="road: not a road id")
+        return
+    with contextlib.suppress(WebSocketDisconnect):
+        await hub.serve(websocket, wanted_mac, road)

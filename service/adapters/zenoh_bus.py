@@ -1,0 +1,481 @@
+"""The centre's zenoh side (DESIGN.md, "Interfaces"): batches in, fixes and probes out.
+
+:class:`ZenohBus` owns one zenoh session, configured from the settings
+(:func:`session_config`), and on it
+
+* the observation subscribers: one ``AdvancedSubscriber`` on ``rssi/v1/obs/**``, or, when
+  the centre owns some roads, one per owned AP key (followed as the registry changes),
+  with history for late and restarted agents (``detect_late_publishers``), heartbeat
+  recovery of missed batches and subscriber detection, matching the agent's
+  ``AdvancedPublisher`` (cache, miss detection, publisher detection). What cannot be
+  recovered is reported by the miss listeners and counted;
+* the liveliness subscriber on ``rssi/v1/ap/*`` (with history): the APs online;
+* a publisher thread that puts every fix on ``rssi/v1/pos/{mac}`` and the calibration
+  rounds' probe commands on ``rssi/v1/probe/{ap_id}``, with congestion control BLOCK, so
+  a slow zenoh link delays publication on that thread and never the event loop.
+
+Zenoh runs callbacks on its own threads (STYLE.md 5). The sample callback only appends
+the payload to a bounded deque, dropping (and counting) when it is full, and wakes the
+loop with ``call_soon_threadsafe`` when the deque was empty; a task on the loop drains
+it into :meth:`Centre.ingest_batch <service.runtime.Centre.ingest_batch>`, the same code
+``POST /v1/observations`` runs, a bounded number of batches per turn of the loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import re
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from typing import Any, Final
+
+import zenoh
+import zenoh.ext
+
+from ap_agent.wire import (
+    ap_id_from_key,
+    liveliness_selector,
+    obs_key,
+    obs_selector,
+    position_key,
+    probe_key,
+)
+from service.adapters.fanout import EncodedFix
+from service.engine import CalibrationAttempt, Registry
+from service.runtime import Centre, RateLimitedLog
+from service.settings import CentreSettings
+
+log = logging.getLogger(__name__)
+
+_DRAIN_CHUNK: Final = 256
+"""Batches ingested per turn of the event loop, at most (then other tasks run)."""
+_WAKE_FALLBACK_S: Final = 0.1
+"""The drain task looks at the deque at least this often: a batch appended by one zenoh
+thread while another saw the deque non-empty and the drain task emptied it in between
+waits at most this long."""
+_RUST_LOCATION: Final = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
+_JSON5_MESSAGE: Final = re.compile(r'msg: "(.*?)"')
+
+
+def describe_zenoh_error(exc: BaseException) -> str:
+    """A zenoh error as one readable line: no Rust source locations, no debug wrapping."""
+    text = _RUST_LOCATION.sub("", str(exc))
+    inner = _JSON5_MESSAGE.search(text)
+    if inner:
+        text = inner.group(1)
+    return " ".join(text.split())
+
+
+def session_config(settings: CentreSettings) -> zenoh.Config:
+    """The session's configuration: the operator's file (if any) under the settings.
+
+    Mode and multicast scouting always come from the settings. Listen endpoints too,
+    unless a file is given that sets its own and ``zenoh_listen`` was not set explicitly
+    (zenoh's own default listens on every interface, so it never applies); connect
+    endpoints come from the settings when given. Raises ``ValueError`` for an unreadable
+    or invalid file or value.
+    """
+    path = settings.zenoh_config_file
+    try:
+        config = zenoh.Config.from_file(str(path)) if path is not None else zenoh.Config()
+    except zenoh.ZError as exc:
+        raise ValueError(f"{path}: {describe_zenoh_error(exc)}") from None
+    explicit = settings.model_fields_set
+    file_listens = path is not None and config.get_json("listen/endpoints") != _default_listen()
+    try:
+        config.insert_json5("mode", json.dumps(settings.zenoh_mode))
+        config.insert_json5("scouting/multicast/enabled", json.dumps(settings.zenoh_scouting))
+        if "zenoh_listen" in explicit or not file_listens:
+            config.insert_json5("listen/endpoints", json.dumps(settings.zenoh_listen))
+        if settings.zenoh_connect or "zenoh_connect" in explicit:
+            config.insert_json5("connect/endpoints", json.dumps(settings.zenoh_connect))
+    except zenoh.ZError as exc:
+        raise ValueError(describe_zenoh_error(exc)) from None
+    return config
+
+
+def _default_listen() -> Any:
+    """zenoh's own default listen endpoints (every interface), as ``get_json`` gives them."""
+    return zenoh.Config().get_json("listen/endpoints")
+
+
+class _Outbox:
+    """A thread that puts ``(key, payload)`` pairs on the session, in order, with BLOCK.
+
+    :meth:`offer` (on the loop) never blocks: beyond ``capacity`` waiting puts the oldest
+    are dropped and counted.
+    """
+
+    def __init__(self, session: zenoh.Session, capacity: int) -> None:
+        self._session = session
+        self._capacity = capacity
+        self._queue: deque[tuple[str, str]] = deque()
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = False
+        self.published = 0
+        self.dropped = 0
+        self.errors = 0
+        self._failing = False
+        self._thread = threading.Thread(target=self._run, name="rssi-centre-zenoh-put")
+        self._thread.start()
+
+    @property
+    def depth(self) -> int:
+        return len(self._queue)
+
+    def offer(self, items: Sequence[tuple[str, str]]) -> None:
+        with self._lock:
+            queue = self._queue
+            queue.extend(items)
+            excess = len(queue) - self._capacity
+            for _ in range(max(0, excess)):
+                queue.popleft()
+            if excess > 0:
+                self.dropped += excess
+        self._wake.set()
+
+    def _run(self) -> None:
+        queue = self._queue
+        put = self._session.put
+        block = zenoh.CongestionControl.BLOCK
+        json_encoding = zenoh.Encoding.APPLICATION_JSON
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            while True:
+                with self._lock:
+                    if not queue:
+                        break
+                    key, payload = queue.popleft()
+                try:
+                    put(key, payload, encoding=json_encoding, congestion_control=block)
+                except zenoh.ZError as exc:
+                    self.errors += 1
+                    if not self._failing:
+                        self._failing = True
+                        log.warning("zenoh put failing: %s", describe_zenoh_error(exc))
+                    continue
+                if self._failing:
+                    self._failing = False
+                    log.info("zenoh put recovered")
+                self.published += 1
+            if self._stop:
+                return
+
+    def close(self, timeout_s: float) -> None:
+        """Put what waits (for at most ``timeout_s``), then end the thread."""
+        self._stop = True
+        self._wake.set()
+        self._thread.join(timeout_s)
+        if self._thread.is_alive():
+            with self._lock:
+                left = len(self._queue)
+                self._queue.clear()
+            self.dropped += left
+            log.warning("zenoh publisher stopped with %d puts unsent", left)
+            self._thread.join()
+
+
+class ZenohBus:
+    """The centre's zenoh session and everything declared on it (see the module)."""
+
+    def __init__(self, settings: CentreSettings, centre: Centre) -> None:
+        self.settings = settings
+        self.centre = centre
+        self._prefix = settings.key_prefix
+        self._capacity = settings.zenoh_queue_size
+        self._queue: deque[bytes] = deque()
+        self._event = asyncio.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._session: zenoh.Session | None = None
+        self._outbox: _Outbox | None = None
+        self._subscribers: dict[str, tuple[Any, Any]] = {}
+        self._alive_subscriber: Any = None
+        self._online: set[str] = set()
+        self._online_frozen: frozenset[str] = frozenset()
+        self._drain_task: asyncio.Task[None] | None = None
+        self._removers: list[Callable[[], None]] = []
+        self._lock = threading.Lock()
+        self._errors = RateLimitedLog(log)
+        self.received = 0
+        """Batches taken from the deque and ingested."""
+        self.dropped = 0
+        """Batches dropped because the deque was full."""
+        self.missed = 0
+        """Batches the miss listeners reported as lost for good (not recoverable)."""
+        self.probes_sent = 0
+        self.fixes_offered = 0
+        self.started_at = 0.0
+
+    # -- lifecycle -----------------------------------------------------------------------
+
+    async def start(self) -> None:
+        """Open the session, declare the liveliness and observation subscribers, start the
+        drain task and the publisher thread, and join the centre's listeners."""
+        self._loop = asyncio.get_running_loop()
+        config = session_config(self.settings)
+        try:
+            session = await asyncio.to_thread(zenoh.open, config)
+        except zenoh.ZError as exc:
+            raise RuntimeError(f"cannot open zenoh: {describe_zenoh_error(exc)}") from None
+        self._session = session
+        try:
+            self._outbox = _Outbox(session, self.settings.zenoh_publish_queue_size)
+            self._alive_subscriber = session.liveliness().declare_subscriber(
+                liveliness_selector(self._prefix), self._on_alive, history=True
+            )
+            self._drain_task = asyncio.create_task(self._drain(), name="zenoh ingest")
+            self._removers.append(self.centre.add_registry_listener(self._follow_registry))
+            if self.settings.zenoh_probes:
+                self._removers.append(self.centre.add_calibration_listener(self.send_probes))
+        except BaseException:
+            await self.stop()
+            raise
+        self.centre.transport = self
+        self.started_at = time.time()
+        log.info(
+            "zenoh %s session open: listening on %s, connecting to %s; %s",
+            self.settings.zenoh_mode,
+            ", ".join(self.settings.zenoh_listen) or "nothing",
+            ", ".join(self.settings.zenoh_connect) or "nothing",
+            "all observation keys"
+            if self.settings.owned_roads is None
+            else f"{len(self._subscribers)} owned AP keys",
+        )
+
+    async def stop(self) -> None:
+        """Undeclare everything, stop the drain task and the publisher, close the session.
+
+        Runs before the event loop closes (zenoh's callback threads must not outlive it).
+        """
+        if self.centre.transport is self:
+            self.centre.transport = None
+        for remove in reversed(self._removers):
+            remove()
+        self._removers.clear()
+        for key in list(self._subscribers):
+            self._undeclare_subscriber(key)
+        if self._alive_subscriber is not None:
+            self._undeclare(self._alive_subscriber)
+            self._alive_subscriber = None
+        if self._drain_task is not None:
+            self._drain_task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._drain_task
+            self._drain_task = None
+        if self._outbox is not None:
+            outbox, self._outbox = self._outbox, None
+            await asyncio.to_thread(outbox.close, self.settings.database_timeout_s)
+        session, self._session = self._session, None
+        if session is not None:
+            await asyncio.to_thread(session.close)
+            log.info("zenoh session closed")
+
+    # -- observations --------------------------------------------------------------------
+
+    def _follow_registry(self, registry: Registry) -> None:
+        """Subscribe to the keys this centre should hear: all, or the owned APs'."""
+        if self._session is None:
+            return
+        if self.settings.owned_roads is None:
+            wanted = {obs_selector(self._prefix)}
+        else:
+            wanted = {obs_key(ap.ap_id, self._prefix) for ap in registry.aps}
+        current = set(self._subscribers)
+        for key in sorted(current - wanted):
+            self._undeclare_subscriber(key)
+        for key in sorted(wanted - current):
+            self._declare_subscriber(key)
+        if current and current != wanted:
+            log.info("zenoh: now subscribed to %d observation keys", len(wanted))
+
+    def _declare_subscriber(self, key: str) -> None:
+        assert self._session is not None
+        subscriber = zenoh.ext.declare_advanced_subscriber(
+            self._session,
+            key,
+            self._on_sample,
+            history=zenoh.ext.HistoryConfig(
+                detect_late_publishers=True, max_samples=self.settings.zenoh_history_samples
+            ),
+            recovery=zenoh.ext.RecoveryConfig(heartbeat=True, periodic_queries=None),
+            subscriber_detection=True,
+        )
+        misses = subscriber.sample_miss_listener(self._on_miss)
+        self._subscribers[key] = (subscriber, misses)
+
+    def _undeclare_subscriber(self, key: str) -> None:
+        subscriber, misses = self._subscribers.pop(key)
+        self._undeclare(misses)
+        self._undeclare(subscriber)
+
+    @staticmethod
+    def _undeclare(entity: Any) -> None:
+        try:
+            entity.undeclare()
+        except zenoh.ZError as exc:
+            log.debug("undeclare failed: %s", describe_zenoh_error(exc))
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        """Zenoh thread: append the payload, wake the loop if the deque was empty."""
+        queue = self._queue
+        if len(queue) >= self._capacity:
+            with self._lock:
+                self.dropped += 1
+            return
+        was_empty = not queue
+        queue.append(sample.payload.to_bytes())
+        if was_empty:
+            self._wake()
+
+    def _wake(self) -> None:
+        loop = self._loop
+        if loop is not None:
+            with contextlib.suppress(RuntimeError):  # the loop is closing
+                loop.call_soon_threadsafe(self._event.set)
+
+    def _on_miss(self, miss: zenoh.ext.Miss) -> None:
+        """Zenoh thread: samples of one publisher lost for good (beyond its cache)."""
+        with self._lock:
+            self.missed += miss.nb
+        loop = self._loop
+        if loop is not None:
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(self._log_miss, miss.nb)
+
+    def _log_miss(self, count: int) -> None:
+        self._errors.warning(
+            "miss",
+            time.time(),
+            "zenoh: %d observation batches could not be recovered from their agent",
+            count,
+        )
+
+    async def _drain(self) -> None:
+        queue = self._queue
+        event = self._event
+        ingest = self.centre.ingest_batch
+        clock = self.centre.clock
+        while True:
+            if not queue:
+                event.clear()
+                if not queue:
+                    with contextlib.suppress(TimeoutError):
+                        async with asyncio.timeout(_WAKE_FALLBACK_S):
+                            await event.wait()
+                continue
+            now = clock()
+            count = 0
+            while queue and count < _DRAIN_CHUNK:
+                payload = queue.popleft()
+                count += 1
+                try:
+                    ingest(payload, now)
+                except Exception:
+                    self._errors.warning("ingest", now, "ingesting a batch failed", exc_info=True)
+            self.received += count
+            await asyncio.sleep(0)
+
+    @property
+    def queue_depth(self) -> int:
+        return len(self._queue)
+
+    # -- liveliness ----------------------------------------------------------------------
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        """Zenoh thread: an agent's token appeared or went; the loop updates the set."""
+        ap_id = ap_id_from_key(str(sample.key_expr))
+        online = sample.kind == zenoh.SampleKind.PUT
+        loop = self._loop
+        if loop is not None:
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(self._alive_changed, ap_id, online)
+
+    def _alive_changed(self, ap_id: str, online: bool) -> None:
+        if online and ap_id not in self._online:
+            self._online.add(ap_id)
+            log.info("AP %s online", ap_id)
+        elif not online and ap_id in self._online:
+            self._online.discard(ap_id)
+            log.info("AP %s offline", ap_id)
+        else:
+            return
+        self._online_frozen = frozenset(self._online)
+
+    @property
+    def aps_online(self) -> frozenset[str]:
+        """Ids of the APs whose agents hold a liveliness token now."""
+        return self._online_frozen
+
+    # -- fixes and probes ----------------------------------------------------------------
+
+    def publish(self, encoded: Sequence[EncodedFix]) -> None:
+        """Queue each fix for ``rssi/v1/pos/{mac}`` (on the loop; never blocks)."""
+        outbox = self._outbox
+        if outbox is None or not self.settings.zenoh_publish_fixes:
+            return
+        prefix = self._prefix
+        outbox.offer([(position_key(fix.mac, prefix), text) for fix, text in encoded])
+        self.fixes_offered += len(encoded)
+
+    def send_probes(self, attempts: Sequence[CalibrationAttempt]) -> None:
+        """A calibration round: ask each calibrated subgrid's peer APs to transmit probe
+        frames now (a ``put`` on ``rssi/v1/probe/{ap_id}``), once per AP per round, so
+        the reference APs have fresh AP-to-AP samples for the next round."""
+        outbox = self._outbox
+        if outbox is None:
+            return
+        subgrids_of: dict[str, list[str]] = {}
+        for attempt in attempts:
+            for ap_id in attempt.peer_ap_ids.values():
+                subgrids_of.setdefault(ap_id, []).append(attempt.subgrid_id)
+        at = self.centre.clock()
+        items = [
+            (
+                probe_key(ap_id, self._prefix),
+                json.dumps({"ap_id": ap_id, "subgrids": sorted(subgrids), "at": at}),
+            )
+            for ap_id, subgrids in sorted(subgrids_of.items())
+        ]
+        outbox.offer(items)
+        self.probes_sent += len(items)
+        log.debug("probe commands sent to %d APs", len(items))
+
+    # -- health --------------------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        """The session's links and the bus's counters, for ``/v1/health``."""
+        session = self._session
+        links = {"router": 0, "peer": 0, "client": 0}
+        if session is not None:
+            with contextlib.suppress(zenoh.ZError):
+                for transport in session.info.transports():
+                    kind = str(transport.whatami).lower()
+                    links[kind] = links.get(kind, 0) + 1
+        outbox = self._outbox
+        return {
+            "enabled": True,
+            "mode": self.settings.zenoh_mode,
+            "session_open": session is not None,
+            "routers": links["router"],
+            "peers": links["peer"],
+            "clients": links["client"],
+            "subscriptions": len(self._subscribers),
+            "batches_received": self.received,
+            "queue_depth": len(self._queue),
+            "queue_capacity": self._capacity,
+            "queue_dropped": self.dropped,
+            "batches_missed": self.missed,
+            "fixes_offered": self.fixes_offered,
+            "puts": 0 if outbox is None else outbox.published,
+            "publish_queue": 0 if outbox is None else outbox.depth,
+            "publish_dropped": 0 if outbox is None else outbox.dropped,
+            "publish_errors": 0 if outbox is None else outbox.errors,
+            "probes_sent": self.probes_sent,
+        }

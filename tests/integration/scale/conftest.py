@@ -1,0 +1,20 @@
+"""These tests' helpers and fixtures live in ``tests/integration/zenoh/zenoh_support.py``
+(which builds on ``tests/integration/centre/centre_support.py``).
+
+pytest runs with ``--import-mode=importlib``, which puts no test directory on
+``sys.path``; both helper directories are added here so the test modules can import them.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+_INTEGRATION = Path(__file__).resolve().parents[1]
+for _helpers in (_INTEGRATION / "centre", _INTEGRATION / "zenoh"):
+    if str(_helpers) not in sys.path:
+        sys.path.insert(0, str(_helpers))
+
+from zenoh_support import database_url, postgres_url  # noqa: E402
+
+__all__ = ["database_url", "postgres_url"]
