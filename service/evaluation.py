@@ -56,6 +56,7 @@ from service.engine import (
     RoadInfo,
     SubgridInfo,
 )
+from service.positioning import Subgrid
 
 FloatArray = npt.NDArray[np.float64]
 Figures = dict[str, float]
@@ -252,6 +253,7 @@ class Evaluation:
     calibration: dict[str, Any]
     tracking: dict[str, Any] = field(default_factory=dict)
     settings: dict[str, Any] = field(default_factory=dict)
+    subgrid_choice: dict[str, dict[str, float]] = field(default_factory=dict)
     rows: list[dict[str, Any]] = field(repr=False, default_factory=list)
     lambda_series: dict[str, list[float]] = field(repr=False, default_factory=dict)
 
@@ -272,6 +274,7 @@ class Evaluation:
             "calibration": self.calibration,
             "tracking": self.tracking,
             "engine_settings": self.settings,
+            "subgrid_choice": self.subgrid_choice,
         }
 
 
@@ -299,6 +302,8 @@ class _Scored:
     windows: int
     rows: list[dict[str, Any]]
     tracking: dict[str, Any]
+    subgrid_choice: dict[str, float]
+    """Patent fixes whose true position lies outside the chosen subgrid, and errors."""
 
 
 def _figures(values: FloatArray) -> dict[str, float]:
@@ -328,11 +333,14 @@ def _score(
     present: dict[tuple[str, int], bool],
     ap_xy: dict[str, tuple[float, float]],
     centres: dict[str, tuple[float, float]],
+    geometry: dict[str, Subgrid],
 ) -> _Scored:
     errors: dict[str, dict[tuple[str, int], float]] = {m.value: {} for m in methods}
     fixes: dict[str, dict[tuple[str, int], PositionFix]] = {m.value: {} for m in methods}
     relative: dict[str, list[float]] = {Method.PATENT.value: [], Method.PATENT_FIXED.value: []}
     centre_errors: list[float] = []
+    choice_in: list[float] = []
+    choice_out: list[float] = []
     rows: list[dict[str, Any]] = []
     tracked: list[tuple[float, float, bool]] = []  # error, squared Mahalanobis, predicted
     for fix in run.fixes:
@@ -372,6 +380,9 @@ def _score(
         if fix.method == Method.PATENT.value:
             cx, cy = centres[fix.subgrid_id]
             centre_errors.append(math.hypot(cx - tx, cy - ty))
+            if resolved:
+                inside = geometry[fix.subgrid_id].contains((tx, ty))
+                (choice_in if inside else choice_out).append(error)
     keys = sorted(errors[methods[0].value])
     common = [k for k in keys if all(math.isfinite(errors[m.value][k]) for m in methods)]
     positioning: dict[str, dict[str, Any]] = {}
@@ -406,6 +417,11 @@ def _score(
         len(keys),
         rows,
         _tracking_figures(tracked),
+        {
+            "truth_outside_share": len(choice_out) / max(1, len(choice_in) + len(choice_out)),
+            "mean_error_truth_inside": _nanmean(np.array(choice_in)),
+            "mean_error_truth_outside": _nanmean(np.array(choice_out)),
+        },
     )
 
 
@@ -458,6 +474,7 @@ def evaluate(
     started = time.perf_counter()
     sim, runs, fed = simulate(scenario, seed, settings, methods)
     elapsed = time.perf_counter() - started
+    registry = registry_from_road(sim.road)
     ap_xy = {ap.ap_id: ap.position for ap in sim.road.aps}
     centres = {
         sg.subgrid_id: (
@@ -479,7 +496,10 @@ def evaluate(
             truth[(mac, window)] = (x, y)
             present[(mac, window)] = bool(alive)
     scored = {
-        clamp: _score(runs[clamp], clamp, methods, truth, present, ap_xy, centres) for clamp in runs
+        clamp: _score(
+            runs[clamp], clamp, methods, truth, present, ap_xy, centres, registry.geometry
+        )
+        for clamp in runs
     }
     tags = {True: "clamped", False: "unclamped"}
     positioning = {tags[c]: s.positioning for c, s in scored.items()}
@@ -512,6 +532,7 @@ def evaluate(
         rows=[row for s in scored.values() for row in s.rows],
         lambda_series=lambda_series,
         tracking=tracking,
+        subgrid_choice={tags[c]: s.subgrid_choice for c, s in scored.items()},
         settings={
             "window_s": settings.window_s,
             "grace_s": settings.grace_s,
@@ -623,6 +644,14 @@ def format_report(result: Evaluation) -> str:
             f"{ref['p90']:>8.2f}"
         )
         lines.append("")
+    choice = result.subgrid_choice["clamped"]
+    lines.append(
+        f"Subgrid choice: the truth lies outside the chosen subgrid in "
+        f"{choice['truth_outside_share']:.1%} of patent fixes (mean error "
+        f"{choice['mean_error_truth_inside']:.2f} m inside, "
+        f"{choice['mean_error_truth_outside']:.2f} m outside)"
+    )
+    lines.append("")
     lines.append("Patent method by case (clamped): windows, fixes, mean error (m)")
     for case, g in result.by_case["clamped"][Method.PATENT.value].items():
         lines.append(f"  {case:<20}{g['windows']:>8.0f}{g['fixes']:>8.0f}{g['mean']:>8.2f}")
