@@ -455,10 +455,11 @@ class CentreSettings(BaseSettings):
             ge=1,
             description=(
                 "Fixes queued per WebSocket client; a client that falls further behind "
-                "loses the oldest (counted)."
+                "loses the oldest (counted). The fixes of a window come all at once, so "
+                "keep it above the vehicles a client follows."
             ),
         ),
-    ] = 1000
+    ] = 20_000
 
     @field_validator("read_tokens", "write_tokens", "zenoh_listen", "zenoh_connect", mode="before")
     @classmethod
