@@ -490,7 +490,7 @@
           });
         } else sigma.setAttribute("visibility", "hidden");
         if (isNum(e.speed) && isNum(e.heading) && e.speed > 0.3) {
-          const a = (e.heading * Math.PI) / 180;
+          const a = e.heading; // radians, counter-clockwise from site +x (the fix JSON)
           const len = 10 + Math.min(20, e.speed * 2);
           heading.setAttribute("d", `M${sx} ${sy}L${(sx + len * Math.cos(a)).toFixed(1)} ${(sy - len * Math.sin(a)).toFixed(1)}`);
           setAttrs(heading, { stroke: colour, visibility: "visible" });
