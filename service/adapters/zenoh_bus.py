@@ -18,7 +18,7 @@ Zenoh runs callbacks on its own threads (STYLE.md 5). The sample callback only a
 the payload to a bounded deque, dropping (and counting) when it is full, and wakes the
 loop with ``call_soon_threadsafe`` when the deque was empty; a task on the loop drains
 it into :meth:`Centre.ingest_batch <service.runtime.Centre.ingest_batch>`, the same code
-``POST /v1/observations`` runs, a bounded number of batches per turn of the loop.
+``POST /v1/observations`` runs, a few milliseconds' worth per turn of the loop.
 """
 
 from __future__ import annotations
@@ -52,8 +52,9 @@ from service.settings import CentreSettings
 
 log = logging.getLogger(__name__)
 
-_DRAIN_CHUNK: Final = 256
-"""Batches ingested per turn of the event loop, at most (then other tasks run)."""
+_DRAIN_SLICE_S: Final = 0.004
+"""Time (s) the drain task ingests for before it lets the other tasks of the loop run (the
+advance loop, the WebSocket senders, HTTP): a backlog must not delay closing windows."""
 _WAKE_FALLBACK_S: Final = 0.1
 """The drain task looks at the deque at least this often: a batch appended by one zenoh
 thread while another saw the deque non-empty and the drain task emptied it in between
@@ -362,6 +363,7 @@ class ZenohBus:
         event = self._event
         ingest = self.centre.ingest_batch
         clock = self.centre.clock
+        timer = time.perf_counter
         while True:
             if not queue:
                 event.clear()
@@ -371,14 +373,17 @@ class ZenohBus:
                             await event.wait()
                 continue
             now = clock()
+            until = timer() + _DRAIN_SLICE_S
             count = 0
-            while queue and count < _DRAIN_CHUNK:
+            while queue:
                 payload = queue.popleft()
                 count += 1
                 try:
                     ingest(payload, now)
                 except Exception:
                     self._errors.warning("ingest", now, "ingesting a batch failed", exc_info=True)
+                if count % 8 == 0 and timer() >= until:
+                    break
             self.received += count
             await asyncio.sleep(0)
 

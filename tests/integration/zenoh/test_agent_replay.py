@@ -79,6 +79,11 @@ def test_a_replay_survives_a_centre_restart(tmp_path: Path) -> None:
         time.sleep(0.5)
         second = ThreadedCentre(settings).start()
         try:
+            # The agent was online before this centre started: liveliness history says so.
+            with second.client() as client:
+                assert wait_until(
+                    lambda: client.get("/v1/health").json()["aps_online"] == [AP_ID], 10
+                )
             assert agent.wait(60) == 0, agent.log()
             log = agent.log()
             cut = counter(log, "batches.cut")

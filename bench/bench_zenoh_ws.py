@@ -1,0 +1,449 @@
+"""End-to-end throughput and latency: agents → zenoh → centre → WebSocket.
+
+Run: ``python bench/bench_zenoh_ws.py --vehicles 1000 --rate 100000 [--duration 20]``.
+
+Three kinds of process on loopback:
+
+* the centre, ``rssi-centre serve`` (real uvicorn, SQLite history, zenoh listening on an
+  ephemeral port, advance interval ``--advance`` s);
+* ``--publishers`` agent processes (this script with ``--publisher``), each playing a
+  share of the road's APs as the real agent does: one zenoh client session, per AP an
+  ``AdvancedPublisher`` (cache, heartbeat miss detection, publisher detection, congestion
+  control BLOCK) and a liveliness token, one JSON batch per AP every ``--period`` s. The
+  synthetic road is a regular layout (``rssi-centre``'s layout endpoint) with
+  ``--vehicles`` parked vehicles spread over its subgrids, each heard by its subgrid's
+  four APs at the RSSI of the log-distance model, frames spread evenly so that the road
+  as a whole offers ``--rate`` observations per second; batches are built from
+  pre-encoded observation strings (the agent's own encoding is not what is measured);
+* this process: a WebSocket client of ``/v1/ws/positions`` receiving every fix.
+
+Figures, over the ``--duration`` s after ``--warmup`` s:
+
+* sustained observations/s: the centre's accepted observations (``/metrics``) over the
+  measured interval, against the offered rate;
+* drops: batches dropped by the zenoh ingest queue or lost beyond recovery, sequence
+  gaps, observations rejected (``late``, ``overflow``, ``clock_skew``...), fixes dropped
+  for the WebSocket client, history drops;
+* latency of a fix on the WebSocket from the moment its window may close: a fix's
+  window is ``w = floor(ts / window_s)``; the engine may close it once the clock passes
+  ``(w + 1)·window_s + grace_s``; latency is the fix's arrival time at this client minus
+  that deadline. It includes the advance loop's granularity (up to ``--advance`` s, the
+  interval at which the centre looks for due windows), the engine's work on every window
+  due at that moment, serialization, the WebSocket send and the client's receive.
+  p50, p99 and max over all fixes of the measured interval.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import os
+import random
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port: int = sock.getsockname()[1]
+        return port
+
+
+# -- the publisher process ------------------------------------------------------------------
+
+
+def run_publisher(options: dict[str, Any]) -> None:
+    """Publish the synthetic road's batches for this process's APs until SIGTERM."""
+    import zenoh
+    import zenoh.ext
+
+    from ap_agent.wire import liveliness_key, obs_key
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    config = zenoh.Config()
+    config.insert_json5("mode", '"client"')
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", "[]")
+    config.insert_json5("connect/endpoints", json.dumps([options["endpoint"]]))
+    period = float(options["period"])
+    # Per AP: the pre-encoded beginning of each observation it hears, and how many
+    # frames per second each of those vehicles sends it.
+    heard: dict[str, list[str]] = options["heard"]
+    frames_per_s = float(options["frames_per_s"])
+    boot = time.time_ns()
+    with zenoh.open(config) as session:
+        publishers = {
+            ap_id: zenoh.ext.declare_advanced_publisher(
+                session,
+                obs_key(ap_id),
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE,
+                cache=zenoh.ext.CacheConfig(
+                    600,
+                    replies_config=zenoh.ext.RepliesConfig(
+                        congestion_control=zenoh.CongestionControl.BLOCK
+                    ),
+                ),
+                sample_miss_detection=zenoh.ext.MissDetectionConfig(
+                    heartbeat=0.5, sporadic_heartbeat=None
+                ),
+                publisher_detection=True,
+            )
+            for ap_id in heard
+        }
+        tokens = [session.liveliness().declare_token(liveliness_key(a)) for a in heard]
+        sys.stdout.write("ready\n")
+        sys.stdout.flush()
+        seq = dict.fromkeys(heard, 0)
+        credit = dict.fromkeys(heard, 0.0)
+        cursor = dict.fromkeys(heard, 0)
+        published = observations = 0
+        tick_end = math.ceil(time.time() / period) * period
+        late_ticks = 0
+        while not stop.is_set():
+            delay = tick_end - time.time()
+            if delay > 0:
+                stop.wait(delay)
+            else:
+                late_ticks += 1
+            t0, t1 = tick_end - period, tick_end
+            tick_end += period
+            for ap_id, prefixes in heard.items():
+                credit[ap_id] += frames_per_s * period * len(prefixes)
+                count = int(credit[ap_id])
+                credit[ap_id] -= count
+                if not count:
+                    continue
+                start = cursor[ap_id]
+                n = len(prefixes)
+                step = (t1 - t0) / count
+                parts = [
+                    f"{prefixes[(start + i) % n]}{t0 + (i + 0.5) * step:.6f}}}"
+                    for i in range(count)
+                ]
+                cursor[ap_id] = (start + count) % n
+                payload = (
+                    f'{{"v":1,"ap_id":"{ap_id}","boot":{boot},"seq":{seq[ap_id]},'
+                    f'"sent_at":{time.time():.6f},"obs":[{",".join(parts)}]}}'
+                )
+                seq[ap_id] += 1
+                publishers[ap_id].put(payload)
+                published += 1
+                observations += count
+        for token in tokens:
+            token.undeclare()
+        for publisher in publishers.values():
+            publisher.undeclare()
+    sys.stdout.write(
+        json.dumps({"batches": published, "observations": observations, "late_ticks": late_ticks})
+        + "\n"
+    )
+    sys.stdout.flush()
+
+
+# -- the driver -----------------------------------------------------------------------------
+
+
+def centre_command() -> list[str]:
+    script = Path(sys.executable).with_name("rssi-centre")
+    return [str(script)] if script.exists() else [sys.executable, "-m", "service.cli"]
+
+
+def scrape(client: Any) -> dict[str, float]:
+    from prometheus_client.parser import text_string_to_metric_families
+
+    values: dict[str, float] = {}
+    for family in text_string_to_metric_families(client.get("/metrics").text):
+        for sample in family.samples:
+            label = ",".join(f"{k}={v}" for k, v in sorted(sample.labels.items()))
+            values[f"{sample.name}{{{label}}}" if label else sample.name] = sample.value
+    return values
+
+
+def total(values: dict[str, float], name: str) -> float:
+    return sum(v for k, v in values.items() if k == name or k.startswith(name + "{"))
+
+
+def plan_road(vehicles: int, per_subgrid: int) -> int:
+    """APs per line for a layout with about ``per_subgrid`` vehicles per subgrid."""
+    subgrids = max(1, math.ceil(vehicles / per_subgrid))
+    return subgrids + 1
+
+
+def build_traffic(
+    layout: dict[str, Any], vehicles: int, seed: int
+) -> tuple[dict[str, list[str]], dict[str, str]]:
+    """Per AP the pre-encoded start of each observation it hears; vehicle MAC → subgrid."""
+    rng = random.Random(seed)
+    aps = {a["id"]: a for a in layout["aps"]}
+    subgrids = layout["subgrids"]
+    heard: dict[str, list[str]] = {a: [] for a in aps}
+    where: dict[str, str] = {}
+    for v in range(vehicles):
+        subgrid = subgrids[v % len(subgrids)]
+        quad = [aps[a] for a in subgrid["ap_ids"]]
+        xs, ys = [a["x"] for a in quad], [a["y"] for a in quad]
+        x = min(xs) + (max(xs) - min(xs)) * rng.uniform(0.2, 0.8)
+        y = min(ys) + (max(ys) - min(ys)) * rng.uniform(0.2, 0.8)
+        mac = ":".join(f"{o:02x}" for o in (0x02, 0xBE, *v.to_bytes(4, "big")))
+        where[mac] = subgrid["id"]
+        for ap in quad:
+            d = max(0.5, math.hypot(ap["x"] - x, ap["y"] - y))
+            rssi = max(-120.0, min(0.0, subgrid["a_dbm"] - 10 * subgrid["lambda0"] * math.log10(d)))
+            heard[ap["id"]].append(f'{{"mac":"{mac}","rssi":{rssi:.2f},"ts":')
+    for prefixes in heard.values():
+        rng.shuffle(prefixes)
+    return {a: p for a, p in heard.items() if p}, where
+
+
+async def read_fixes(
+    url: str, window_s: float, grace_s: float, stop: asyncio.Event
+) -> tuple[list[tuple[float, float]], int]:
+    """Receive fixes until ``stop``: ``(deadline, latency)`` of each (s), and the count."""
+    import websockets.asyncio.client
+
+    latencies: list[tuple[float, float]] = []
+    received = 0
+    async with websockets.asyncio.client.connect(url, max_queue=None, max_size=None) as ws:
+        while not stop.is_set():
+            try:
+                message = await asyncio.wait_for(ws.recv(), 0.5)
+            except TimeoutError:
+                continue
+            now = time.time()
+            received += 1
+            fix = json.loads(message)
+            deadline = (math.floor(fix["ts"] / window_s) + 1) * window_s + grace_s
+            latencies.append((deadline, now - deadline))
+    return latencies, received
+
+
+def percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    index = min(len(ordered) - 1, max(0, math.ceil(q * len(ordered)) - 1))
+    return ordered[index]
+
+
+def run(args: argparse.Namespace) -> int:
+    import httpx
+
+    work = Path(tempfile.mkdtemp(prefix="bench-zenoh-ws-"))
+    http_port, zenoh_port = free_port(), free_port()
+    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RSSI_")}
+    env["PYTHONUNBUFFERED"] = "1"
+    centre_log = (work / "centre.log").open("wb")
+    command = [
+        *centre_command(),
+        "serve",
+        "--host", "127.0.0.1",
+        "--port", str(http_port),
+        "--database-url", f"sqlite:///{work / 'centre.db'}",
+        "--zenoh-listen", endpoint,
+        "--advance-interval-s", str(args.advance),
+        "--window-s", str(args.window),
+        "--grace-s", str(args.grace),
+        "--registry-refresh-s", "0",
+        "--log-level", "warning",
+    ]  # fmt: skip
+    centre = subprocess.Popen(command, stdout=centre_log, stderr=subprocess.STDOUT, env=env)
+    publishers: list[subprocess.Popen[bytes]] = []
+    try:
+        base = f"http://127.0.0.1:{http_port}"
+        with httpx.Client(base_url=base, timeout=30) as client:
+            deadline = time.monotonic() + 30
+            while True:
+                with contextlib.suppress(httpx.TransportError):
+                    if client.get("/v1/health").status_code == 200:
+                        break
+                if centre.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError((work / "centre.log").read_text())
+                time.sleep(0.2)
+            assert client.post("/v1/roads", json={"id": "bench"}).status_code == 201
+            count = plan_road(args.vehicles, args.per_subgrid)
+            response = client.post(
+                "/v1/roads/bench/layout",
+                json={
+                    "spacing_m": 20.0, "count": count, "width_m": 12.0,
+                    "a_dbm": -40.0, "lambda0": 2.7,
+                },
+            )  # fmt: skip
+            assert response.status_code == 201, response.text
+            layout = response.json()
+            heard, _where = build_traffic(layout, args.vehicles, args.seed)
+            links = sum(len(p) for p in heard.values())
+            frames_per_s = args.rate / links
+            ap_ids = sorted(heard)
+            shares = [ap_ids[i :: args.publishers] for i in range(args.publishers)]
+            for n, share in enumerate(shares):
+                options = {
+                    "endpoint": endpoint,
+                    "period": args.period,
+                    "frames_per_s": frames_per_s,
+                    "heard": {a: heard[a] for a in share},
+                }
+                options_file = work / f"publisher-{n}.json"
+                options_file.write_text(json.dumps(options))
+                process = subprocess.Popen(
+                    [sys.executable, __file__, "--publisher", str(options_file)],
+                    stdout=subprocess.PIPE,
+                    env=env,
+                )
+                publishers.append(process)
+            for process in publishers:
+                assert process.stdout is not None
+                assert process.stdout.readline().strip() == b"ready"
+
+            stop = asyncio.Event()
+            results: dict[str, Any] = {}
+
+            async def drive() -> None:
+                reader = asyncio.create_task(
+                    read_fixes(
+                        base.replace("http", "ws") + "/v1/ws/positions",
+                        args.window,
+                        args.grace,
+                        stop,
+                    )
+                )
+                await asyncio.sleep(args.warmup)
+                results["before"] = await asyncio.to_thread(scrape, client)
+                results["t0"] = time.time()
+                profiler = None
+                if args.profile:
+                    # Sampling the centre (its Python threads, native frames too) while measured.
+                    profiler = subprocess.Popen(
+                        [
+                            str(Path(sys.executable).with_name("py-spy")), "record",
+                            "--pid", str(centre.pid), "--duration", str(int(args.duration)),
+                            "--rate", "250", "--format", "raw", "--output", str(args.profile),
+                        ],
+                        stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL,
+                    )  # fmt: skip
+                await asyncio.sleep(args.duration)
+                results["after"] = await asyncio.to_thread(scrape, client)
+                results["t1"] = time.time()
+                results["health"] = (await asyncio.to_thread(client.get, "/v1/health")).json()
+                if profiler is not None:
+                    await asyncio.to_thread(profiler.wait, 60)
+                # The fixes of windows due before t1 arrive shortly after it.
+                await asyncio.sleep(1.0)
+                stop.set()
+                latencies, received = await reader
+                results["latencies"] = [
+                    lat for due, lat in latencies if results["t0"] <= due <= results["t1"]
+                ]
+                results["received"] = received
+
+            asyncio.run(drive())
+            for process in publishers:
+                process.send_signal(signal.SIGTERM)
+            publisher_reports = []
+            for process in publishers:
+                out, _ = process.communicate(30)
+                publisher_reports.append(json.loads(out.decode().strip().splitlines()[-1]))
+            final = scrape(client)
+    finally:
+        for process in publishers:
+            if process.poll() is None:
+                process.kill()
+        centre.send_signal(signal.SIGTERM)
+        try:
+            centre.wait(60)
+        except subprocess.TimeoutExpired:
+            centre.kill()
+        centre_log.close()
+
+    before, after = results["before"], results["after"]
+    elapsed = results["t1"] - results["t0"]
+    accepted = (
+        after["rssi_observations_accepted_total"] - before["rssi_observations_accepted_total"]
+    )
+    fixes = total(after, "rssi_fixes_total") - total(before, "rssi_fixes_total")
+    latencies = results["latencies"]
+    rejected = {
+        k.split("cause=")[1].rstrip("}"): v
+        for k, v in final.items()
+        if k.startswith("rssi_rejected_total{") and v
+    }
+    drops = {
+        "zenoh queue": final["rssi_zenoh_queue_dropped_total"],
+        "zenoh missed": final["rssi_zenoh_batches_missed_total"],
+        "sequence gaps": final["rssi_sequence_gaps_total"],
+        "rejected": sum(rejected.values()),
+        "ws dropped": final["rssi_ws_dropped_total"],
+        "history dropped": final["rssi_history_dropped_total"],
+    }
+    print(f"vehicles {args.vehicles:,}, subgrids {len(layout['subgrids'])}, APs {len(heard)}")
+    print(
+        f"offered {args.rate:,.0f} obs/s ({args.publishers} publisher processes, batches every "
+        f"{args.period} s, {frames_per_s:.2f} frames/s per vehicle and AP)"
+    )
+    print(
+        f"sustained {accepted / elapsed:,.0f} obs/s accepted over {elapsed:.1f} s; "
+        f"{fixes / elapsed:,.0f} fixes/s; WebSocket received {results['received']:,} fixes "
+        f"in all (engine emitted {total(final, 'rssi_fixes_total'):,.0f})"
+    )
+    print("drops: " + ", ".join(f"{k} {v:,.0f}" for k, v in drops.items()))
+    if rejected:
+        print("rejected by cause: " + ", ".join(f"{k} {v:,.0f}" for k, v in rejected.items()))
+    print(
+        f"zenoh queue depth at the end {results['health']['zenoh']['queue_depth']}, "
+        f"engine lag {results['health']['engine']['lag_s'] * 1000:.1f} ms"
+    )
+    if latencies:
+        print(
+            f"latency window close → WebSocket (n={len(latencies):,}): "
+            f"p50 {statistics.median(latencies) * 1000:.1f} ms, "
+            f"p99 {percentile(latencies, 0.99) * 1000:.1f} ms, "
+            f"max {max(latencies) * 1000:.1f} ms (advance interval {args.advance * 1000:.0f} ms)"
+        )
+    print("publishers: " + "; ".join(json.dumps(r) for r in publisher_reports))
+    target = accepted / elapsed >= 0.99 * args.rate and not any(drops.values())
+    print(f"nothing dropped at the offered rate: {'yes' if target else 'NO'}")
+    return 0
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--vehicles", type=int, default=1000)
+    parser.add_argument("--rate", type=float, default=100_000.0, help="observations/s offered")
+    parser.add_argument("--duration", type=float, default=20.0, help="measured seconds")
+    parser.add_argument("--warmup", type=float, default=4.0, help="seconds before measuring")
+    parser.add_argument("--window", type=float, default=1.0, help="window_s of the centre")
+    parser.add_argument("--grace", type=float, default=0.5, help="grace_s of the centre")
+    parser.add_argument("--advance", type=float, default=0.01, help="advance_interval_s")
+    parser.add_argument("--period", type=float, default=0.1, help="batch period of each AP")
+    parser.add_argument("--per-subgrid", type=int, default=20, help="vehicles per subgrid")
+    parser.add_argument("--publishers", type=int, default=1, help="publisher processes")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--profile", type=Path, help="sample the centre with py-spy while measuring (raw output)"
+    )
+    parser.add_argument("--publisher", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.publisher:
+        run_publisher(json.loads(Path(args.publisher).read_text()))
+        return 0
+    return run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
