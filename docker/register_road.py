@@ -9,8 +9,9 @@ both sides describe the same road: ids, MACs and positions come from the simulat
 
 Idempotent: what is already registered as the simulator describes it is left alone, the
 rest is created; an id registered differently (another MAC, position, road or APs) is an
-error, since changing it could break a road someone else set up. Standard library only,
-besides the project itself. The write token comes from ``CENTRE_TOKEN``.
+error, since changing it could break a road someone else set up. The work is
+``service.registration`` (which ``rssi-centre demo`` uses too); this is its command line.
+The write token comes from ``CENTRE_TOKEN``.
 
 Exit status: 0 when the road is registered, 1 on a conflict or when the centre cannot be
 reached in ``--wait`` seconds, 2 on bad arguments.
@@ -19,27 +20,19 @@ reached in ``--wait`` seconds, 2 on bad arguments.
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import sys
-import time
-import urllib.error
-import urllib.parse
-import urllib.request
 from collections.abc import Sequence
-from typing import Any
 
-from ap_agent.sources.scenario import ScenarioError, load_scenario
-from ap_agent.sources.sim.agent import parse_argument
-from ap_agent.sources.simulator import RoadSimulator, SimulatedRoad
+from service.registration import (
+    CentreClient,
+    RegistrationError,
+    describe,
+    register,
+    simulated_road,
+)
 
 TOKEN_ENV = "CENTRE_TOKEN"
-_TOLERANCE_M = 1e-6
-
-
-class RegistrationError(Exception):
-    """The road cannot be registered as described (one line for the operator)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,144 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def simulated_road(source: str) -> tuple[SimulatedRoad, str]:
-    """The road a ``sim:`` source spec simulates, and a default name for it."""
-    kind, sep, argument = source.partition(":")
-    if kind != "sim" or not sep or not argument:
-        raise RegistrationError(f"--source must be sim:NAME_OR_PATH[@START], got {source!r}")
-    name, _start = parse_argument(argument)
-    try:
-        scenario = load_scenario(name)
-    except ScenarioError as exc:
-        raise RegistrationError(str(exc)) from None
-    return RoadSimulator(scenario).road, f"simulated road ({scenario.name})"
-
-
-class Centre:
-    """The few REST calls this needs, as JSON, with the bearer token."""
-
-    def __init__(self, base_url: str, token: str | None) -> None:
-        self.base_url = base_url.rstrip("/")
-        self.token = token
-
-    def call(self, method: str, path: str, body: dict[str, Any] | None = None) -> tuple[int, Any]:
-        """``(status, parsed JSON body or None)``; transport failures raise ``OSError``."""
-        data = None if body is None else json.dumps(body).encode()
-        request = urllib.request.Request(self.base_url + path, data=data, method=method)
-        request.add_header("Accept", "application/json")
-        if data is not None:
-            request.add_header("Content-Type", "application/json")
-        if self.token:
-            request.add_header("Authorization", f"Bearer {self.token}")
-        try:
-            with urllib.request.urlopen(request, timeout=15.0) as response:
-                status, raw = response.status, response.read()
-        except urllib.error.HTTPError as exc:
-            status, raw = exc.code, exc.read()
-        try:
-            parsed = json.loads(raw) if raw else None
-        except ValueError:
-            parsed = raw.decode(errors="replace")
-        return status, parsed
-
-    def wait_until_up(self, timeout_s: float) -> None:
-        """Until ``/v1/health`` answers at all (200, or 503 while degraded)."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                status, _ = self.call("GET", "/v1/health")
-            except OSError as exc:
-                problem = str(exc)
-            else:
-                if status in (200, 503):
-                    return
-                if status == 401:
-                    raise RegistrationError(f"the centre refuses the token in {TOKEN_ENV}")
-                problem = f"HTTP {status}"
-            if time.monotonic() > deadline:
-                raise RegistrationError(f"no answer from {self.base_url} in time: {problem}")
-            time.sleep(1.0)
-
-    def expect(self, method: str, path: str, body: dict[str, Any] | None, *ok: int) -> Any:
-        status, parsed = self.call(method, path, body)
-        if status not in ok:
-            detail = parsed.get("detail") if isinstance(parsed, dict) else parsed
-            raise RegistrationError(f"{method} {path}: HTTP {status}: {detail}")
-        return parsed
-
-
-def _quote(value: str) -> str:
-    return urllib.parse.quote(value, safe="")
-
-
-def _same_place(a: dict[str, Any], b: dict[str, Any]) -> bool:
-    return math.hypot(float(a["x"]) - float(b["x"]), float(a["y"]) - float(b["y"])) < _TOLERANCE_M
-
-
-def register(centre: Centre, road: SimulatedRoad, name: str) -> dict[str, int]:
-    """Create what is missing; counts of what was created by kind."""
-    created = {"roads": 0, "aps": 0, "subgrids": 0}
-    road_q = _quote(road.road_id)
-    status, existing = centre.call("GET", f"/v1/roads/{road_q}")
-    if status == 404:
-        body = {
-            "id": road.road_id,
-            "name": name[:200],
-            "origin_x": road.origin[0],
-            "origin_y": road.origin[1],
-            "heading_deg": math.degrees(road.heading_rad),
-        }
-        centre.expect("POST", "/v1/roads", body, 201)
-        created["roads"] += 1
-    elif status != 200:
-        raise RegistrationError(f"GET /v1/roads/{road.road_id}: HTTP {status}: {existing}")
-
-    aps = {a["id"]: a for a in centre.expect("GET", f"/v1/aps?road_id={road_q}", None, 200)}
-    for ap in road.aps:
-        want = {"id": ap.ap_id, "mac": ap.mac, "road_id": road.road_id, "x": ap.x, "y": ap.y}
-        have = aps.get(ap.ap_id)
-        if have is None:
-            status, found = centre.call("GET", f"/v1/aps/{_quote(ap.ap_id)}")
-            if status == 200:
-                raise RegistrationError(f"AP {ap.ap_id} is registered on road {found['road_id']}")
-            centre.expect("POST", "/v1/aps", want, 201)
-            created["aps"] += 1
-        elif have["mac"] != ap.mac or not _same_place(have, want):
-            raise RegistrationError(
-                f"AP {ap.ap_id} is registered as {have['mac']} at ({have['x']}, {have['y']}), "
-                f"the simulator has {ap.mac} at ({ap.x}, {ap.y})"
-            )
-
-    subgrids = {
-        s["id"]: s for s in centre.expect("GET", f"/v1/subgrids?road_id={road_q}", None, 200)
-    }
-    for subgrid in road.subgrids:
-        have = subgrids.get(subgrid.subgrid_id)
-        if have is None:
-            body = {
-                "id": subgrid.subgrid_id,
-                "road_id": road.road_id,
-                "ap_ids": list(subgrid.ap_ids),
-                "a_dbm": road.a_dbm,
-                "lambda0": road.lambda0,
-                "order": subgrid.index,
-            }
-            centre.expect("POST", "/v1/subgrids", body, 201)
-            created["subgrids"] += 1
-        elif tuple(have["ap_ids"]) != subgrid.ap_ids:
-            raise RegistrationError(
-                f"subgrid {subgrid.subgrid_id} is registered with APs {have['ap_ids']}, "
-                f"the simulator has {list(subgrid.ap_ids)}"
-            )
-    return created
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    centre = Centre(args.centre, os.environ.get(TOKEN_ENV) or None)
+    centre = CentreClient(args.centre, os.environ.get(TOKEN_ENV) or None)
     try:
         road, default_name = simulated_road(args.source)
-        centre.wait_until_up(args.wait)
+        centre.wait_until_up(args.wait, token_hint=f"the token in {TOKEN_ENV}")
         created = register(centre, road, args.name or default_name)
     except RegistrationError as exc:
         sys.stderr.write(f"register_road: {exc}\n")
@@ -214,11 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         sys.stderr.write(f"register_road: lost the centre at {centre.base_url}: {exc}\n")
         return 1
-    done = ", ".join(f"{n} {kind}" for kind, n in created.items() if n) or "nothing new"
-    sys.stdout.write(
-        f"road {road.road_id}: {len(road.aps)} APs, {len(road.subgrids)} subgrids "
-        f"registered at {centre.base_url} ({done})\n"
-    )
+    sys.stdout.write(f"{describe(road, created)} registered at {centre.base_url}\n")
     return 0
 
 
