@@ -11,6 +11,7 @@ on time. Clients that go away are noticed at once.
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import os
 import socket
@@ -24,7 +25,7 @@ from centre_support import ThreadedCentre, centre_settings
 from zenoh_support import WsReader, metric, scrape, total, wait_until, ws_url
 
 VEHICLES = 1000
-WINDOWS = 12
+WINDOWS = 16
 
 
 def stalled_client(port: int) -> socket.socket:
@@ -73,7 +74,7 @@ def test_a_stalled_client_loses_fixes_and_nobody_else_does(tmp_path: object) -> 
         f"sqlite+aiosqlite:///{tmp_path}/centre.db",
         window_s=0.25,
         grace_s=0.1,
-        ws_queue_size=2000,
+        ws_queue_size=5000,
         max_request_bytes=4_000_000,
     )
     with ThreadedCentre(settings) as centre, centre.client() as client:
@@ -86,7 +87,7 @@ def test_a_stalled_client_loses_fixes_and_nobody_else_does(tmp_path: object) -> 
         ap_ids = list(layout.json()["subgrids"][0]["ap_ids"])
 
         stalled = stalled_client(centre.port)
-        with WsReader(ws_url(centre.url)) as reader:
+        with contextlib.closing(stalled), WsReader(ws_url(centre.url)) as reader:
             assert wait_until(lambda: metric(scrape(client), "rssi_ws_clients") == 2, 5)
             expected = post_traffic(client, ap_ids, settings.window_s)
             deadline = (WINDOWS + 3) * settings.window_s + settings.grace_s + 2.0
