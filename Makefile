@@ -30,6 +30,12 @@ pytest: $(STAMP)
 # Sets up the virtual environment if needed, then runs every check CI runs.
 test: lint typecheck pytest
 
+# Sets up the virtual environment if needed, then runs the live demo on embedded defaults
+# (SQLite ./demo.db, zenoh on 127.0.0.1:7447, HTTP on 127.0.0.1:8000) until Ctrl-C.
+# Options go in DEMO_ARGS, e.g. make demo DEMO_ARGS="--duration 60 --http-port 8080".
+demo: $(STAMP)
+	$(BIN)/rssi-centre demo $(DEMO_ARGS)
+
 bench: $(STAMP)
 	$(BIN)/python bench/bench_fusion.py
 

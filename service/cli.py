@@ -6,6 +6,8 @@
 * ``rssi-centre db upgrade [--database-url URL]``: apply the migrations.
 * ``rssi-centre openapi [--output FILE] [--check]``: write (or check) ``openapi.yaml``.
 * ``rssi-centre evaluate ...``: ``service.evaluation``'s tables (its own options).
+* ``rssi-centre demo [--duration SECONDS] ...``: the centre, the simulated road's agents
+  and a live terminal view on this machine (``service.demo``, its own options).
 """
 
 from __future__ import annotations
@@ -110,6 +112,12 @@ def build_parser() -> argparse.ArgumentParser:
             add_help=False,
             help="accuracy and ranging tables on a simulated scenario (see evaluate --help)",
         )
+
+    commands.add_parser(
+        "demo",
+        add_help=False,
+        help="run the centre, simulated agents and a live view here (see demo --help)",
+    )
 
     openapi = commands.add_parser("openapi", help="write openapi.yaml from the app (or --check it)")
     openapi.add_argument(
@@ -249,6 +257,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from service.evaluation import run_cli
 
         return run_cli(arguments[1:])
+    if arguments[:1] == ["demo"]:
+        from service.demo import run_cli as run_demo
+
+        return run_demo(arguments[1:])
     parser = build_parser()
     args = parser.parse_args(arguments)
     if args.command is None:

@@ -13,6 +13,7 @@ Standard library only (``urllib``), besides the project's simulator.
 
 from __future__ import annotations
 
+import http.client
 import json
 import math
 import time
@@ -83,7 +84,7 @@ class CentreClient:
         centre does not answer."""
         try:
             status, _ = self.call("GET", "/v1/health")
-        except OSError:
+        except (OSError, http.client.HTTPException):
             return None
         return status
 

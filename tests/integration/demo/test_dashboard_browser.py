@@ -1,0 +1,148 @@
+"""The dashboard of a running demo in headless Chromium: vehicles appear and move, the
+truth overlay arrives, and a vehicle clicked on the map shows its range circles and case.
+
+The browser is Debian's ``chromium`` package (``/usr/bin/chromium``), driven by
+playwright-python through ``executable_path``: playwright never downloads a browser here.
+Without it the test skips, except under CI (``CI=true``), where ``.ci/run`` installs it
+and a missing browser is a failure. The page's final state is kept as a screenshot,
+``artifacts/dashboard.png`` at the top of the source tree (ignored by git; CI keeps it).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import time
+from pathlib import Path
+
+import pytest
+from demo_support import FIRST_FIX_LINE, ROOT, start_demo
+
+pytestmark = [pytest.mark.slow, pytest.mark.browser]
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+SCREENSHOT = ROOT / "artifacts" / "dashboard.png"
+
+MARKER = '[data-testid="vehicle-marker"]'
+
+
+def _need_chromium() -> None:
+    if CHROMIUM.exists():
+        return
+    reason = (
+        f"no Debian Chromium at {CHROMIUM}: install it with "
+        "`apt-get install chromium` (.ci/run does) to run the dashboard's browser test"
+    )
+    if os.environ.get("CI") == "true":
+        pytest.fail(reason)
+    pytest.skip(reason)
+
+
+def test_the_dashboard_of_a_running_demo_shows_vehicles_moving_and_a_selection(
+    tmp_path: Path,
+) -> None:
+    _need_chromium()
+    from playwright.sync_api import Page, sync_playwright
+
+    def fix_positions(page: Page) -> dict[str, tuple[float, float]]:
+        """Screen position of each vehicle's fix marker, by MAC."""
+        found: dict[str, tuple[float, float]] = page.evaluate(
+            """() => Object.fromEntries(
+                [...document.querySelectorAll('[data-testid="vehicle-fix"]')]
+                  .filter((c) => c.getAttribute("visibility") !== "hidden")
+                  .map((c) => [c.dataset.mac, [Number(c.getAttribute("cx")),
+                                                Number(c.getAttribute("cy"))]]))"""
+        )
+        return {mac: (float(x), float(y)) for mac, (x, y) in found.items()}
+
+    def clickable(page: Page) -> list[str]:
+        """MACs whose marker stands well inside the visible map (not under the side
+        panel, where vehicles beyond the road's last APs can be drawn)."""
+        box = page.locator('[data-testid="map"]').bounding_box()
+        assert box is not None
+        inside = []
+        for mac, (x, y) in fix_positions(page).items():
+            if 20 < x < box["width"] - 20 and 20 < y < box["height"] - 20:
+                inside.append(mac)
+        return inside
+
+    demo = start_demo(tmp_path)
+    page_errors: list[str] = []
+    try:
+        url = demo.dashboard_url(60)
+        assert "truth=ws://127.0.0.1:" in url
+        demo.wait_for(FIRST_FIX_LINE, 90)
+        with sync_playwright() as playwright:
+            browser = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1280, "height": 800})
+                page.on("pageerror", lambda error: page_errors.append(str(error)))
+                page.goto(url)
+
+                # Vehicles appear ...
+                page.wait_for_function(
+                    f"document.querySelectorAll('{MARKER}').length >= 5", timeout=30_000
+                )
+                page.locator('[data-testid="connection-status"]').wait_for(timeout=10_000)
+                # ... with the demo's truth beside them ...
+                page.wait_for_function(
+                    "document.querySelectorAll('[data-testid=\"truth-marker\"]').length >= 5",
+                    timeout=15_000,
+                )
+                assert page.get_attribute('[data-testid="truth-status"]', "data-state") == (
+                    "connected"
+                )
+                # ... and move.
+                before = fix_positions(page)
+                assert len(before) >= 5, before
+                moved: list[str] = []
+                deadline = time.monotonic() + 15
+                while not moved and time.monotonic() < deadline:
+                    time.sleep(1.0)
+                    after = fix_positions(page)
+                    moved = [m for m in before if m in after and after[m] != before[m]]
+                assert moved, f"no vehicle moved in 15 s: {before}"
+
+                # Select a vehicle on the map: its range circles and case appear.
+                selected = ""
+                for mac in clickable(page)[:8]:
+                    page.locator(f'{MARKER}[data-mac="{mac}"] circle.hit').click(
+                        force=True, timeout=5_000
+                    )
+                    selected = page.get_attribute('[data-testid="selected-vehicle"]', "data-mac")
+                    if selected:
+                        break
+                assert selected, "clicking a vehicle selected nothing"
+                page.wait_for_function(
+                    "document.querySelectorAll('[data-testid=\"range-circle\"]').length >= 1",
+                    timeout=15_000,
+                )
+                panel = page.locator('[data-testid="selected-vehicle"]')
+                assert panel.is_visible()
+                case = page.text_content('[data-testid="selected-case"]') or ""
+                assert re.fullmatch(r"[a-z0-9_]+", case), case
+                assert page.text_content('[data-testid="selected-mac"]') == selected
+                circles = page.locator('[data-testid="range-circle"]')
+                for n in range(circles.count()):
+                    assert float(circles.nth(n).get_attribute("r") or "0") > 0.0
+                SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
+                page.screenshot(path=str(SCREENSHOT))
+                print(f"dashboard screenshot: {SCREENSHOT}")
+            finally:
+                browser.close()
+    finally:
+        status = demo.stop(60)
+    assert page_errors == [], page_errors
+    assert status == 0, demo.output()
+    leftovers = demo.leftovers()
+    assert leftovers == [], "still running:\n" + "\n".join(leftovers)
