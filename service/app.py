@@ -69,6 +69,7 @@ def create_app(settings: CentreSettings) -> FastAPI:
             centre.feed = hub
             app.state.metrics = metrics.metrics_registry(centre, hub)
             sinks: list[FixSink] = [hub.offer]
+            publishing = False
             if settings.zenoh_enabled:
                 # Imported here: an app without zenoh (tests, `openapi`) never loads it.
                 from service.adapters.zenoh_bus import ZenohBus
@@ -77,7 +78,9 @@ def create_app(settings: CentreSettings) -> FastAPI:
                 await bus.start()
                 stack.push_async_callback(bus.stop)
                 sinks.append(bus.publish)
-            stack.callback(centre.add_fix_listener(FixFanout(sinks)))
+                publishing = settings.zenoh_publish_fixes
+            fanout = FixFanout(sinks, lambda: publishing or bool(hub.clients))
+            stack.callback(centre.add_fix_listener(fanout))
             try:
                 yield
             finally:

@@ -24,11 +24,16 @@ FixSink = Callable[[Sequence[EncodedFix]], None]
 class FixFanout:
     """A fix listener that serializes each fix once and hands the batch to every sink."""
 
-    def __init__(self, sinks: Sequence[FixSink]) -> None:
+    def __init__(self, sinks: Sequence[FixSink], wanted: Callable[[], bool] = lambda: True) -> None:
+        """``wanted()`` says whether any sink would take fixes now (nothing is serialized
+        when none would: no WebSocket client, no zenoh publisher)."""
         self._sinks = tuple(sinks)
+        self._wanted = wanted
         self.encode_errors = 0
 
     def __call__(self, fixes: Sequence[PositionFix], /) -> None:
+        if not self._wanted():
+            return
         encoded: list[EncodedFix] = []
         for fix in fixes:
             try:
