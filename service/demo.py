@@ -288,7 +288,6 @@ class Child:
                 start_new_session=True,
                 preexec_fn=_die_with(os.getpid()),
             )
-        self.started_at = time.monotonic()
         self.reported = False
 
     @property
