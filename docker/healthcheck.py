@@ -38,7 +38,9 @@ def main() -> int:
     if tokens:
         request.add_header("Authorization", f"Bearer {tokens[0].get_secret_value()}")
     try:
-        with urllib.request.urlopen(request, timeout=4.0) as response:
+        # The centre is this container's own loopback: never through an HTTP proxy.
+        opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+        with opener.open(request, timeout=4.0) as response:
             status: int = response.status
     except urllib.error.HTTPError as exc:
         sys.stderr.write(f"unhealthy: HTTP {exc.code}\n")

@@ -177,7 +177,9 @@
     if (points.length === 0) return null;
     const xs = points.map((p) => p[0]);
     const ys = points.map((p) => p[1]);
-    return [Math.min(...xs), Math.min(...ys), Math.max(...xs), Math.max(...ys)];
+    // Vehicles are heard before the first and after the last AP pair: keep 25 m around.
+    const pad = 25;
+    return [Math.min(...xs) - pad, Math.min(...ys) - pad, Math.max(...xs) + pad, Math.max(...ys) + pad];
   }
 
   function fit() {
