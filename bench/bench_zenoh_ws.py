@@ -120,8 +120,11 @@ def run_publisher(options: dict[str, Any]) -> None:
             delay = tick_end - time.time()
             if delay > 0:
                 stop.wait(delay)
-            else:
+            elif delay < -period:
+                # This process fell behind (a busy machine): stamp the frames of the period
+                # just ended rather than a stale one, as an agent's capture clock would.
                 late_ticks += 1
+                tick_end = math.floor(time.time() / period) * period
             t0, t1 = tick_end - period, tick_end
             tick_end += period
             for ap_id, prefixes in heard.items():
