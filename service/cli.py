@@ -171,6 +171,9 @@ def serve(settings: CentreSettings) -> int:
         log_config=None,
         log_level=settings.log_level,
         access_log=settings.access_log,
+        # Each fix is one message of a few hundred bytes; compressing it cost about 5 µs of
+        # the event loop per message and client (py-spy, bench/bench_zenoh_ws.py).
+        ws_per_message_deflate=False,
         lifespan="on",
         server_header=False,
         timeout_graceful_shutdown=10,
