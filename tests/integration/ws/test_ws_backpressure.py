@@ -49,8 +49,10 @@ def stalled_client(port: int) -> socket.socket:
 
 def post_traffic(client: httpx.Client, ap_ids: list[str], window_s: float) -> int:
     """Every vehicle heard by the four APs in each of the next WINDOWS windows; returns the
-    number of (vehicle, window) pairs, the fixes to come."""
-    start = (int(time.time() / window_s) + 2) * window_s
+    number of (vehicle, window) pairs, the fixes to come. The first window starts 2 s
+    ahead: posting four batches of 16,000 observations takes a while on a loaded machine,
+    and none of them may arrive after its windows closed."""
+    start = (int(time.time() / window_s) + 8) * window_s
     for n, ap_id in enumerate(ap_ids):
         obs = [
             {"mac": f"02:00:00:00:{v >> 8:02x}:{v & 0xFF:02x}", "rssi": -55.0 - 3 * n, "ts": ts}
@@ -90,7 +92,7 @@ def test_a_stalled_client_loses_fixes_and_nobody_else_does(tmp_path: object) -> 
         with contextlib.closing(stalled), WsReader(ws_url(centre.url)) as reader:
             assert wait_until(lambda: metric(scrape(client), "rssi_ws_clients") == 2, 5)
             expected = post_traffic(client, ap_ids, settings.window_s)
-            deadline = (WINDOWS + 3) * settings.window_s + settings.grace_s + 2.0
+            deadline = (WINDOWS + 8 + 3) * settings.window_s + settings.grace_s + 2.0
             assert wait_until(lambda: len(reader.received()) >= expected, deadline), (
                 len(reader.received()),
                 expected,
