@@ -50,10 +50,12 @@ def _hear_car(client: httpx.Client, seconds: float) -> None:
     seq = int(time.time() * 10)
     end = time.time() + seconds
     while time.time() < end:
-        now = time.time()
         for ap_id, corner in CORNERS.items():
             rssi = distance_to_rssi(math.dist(corner, POINT), -40.0, 2.5)
             seq += 1
+            # Stamped just before its own post: on a loaded machine four posts can take
+            # long enough for a shared stamp to fall into a closed window.
+            now = time.time()
             batch = {
                 "v": 1,
                 "ap_id": ap_id,

@@ -148,7 +148,9 @@ class Garbage:
 
 def test_live_road_gives_fixes_and_shrugs_off_garbage(database_url: str) -> None:
     changes = {"road.subgrids": 4, "vehicles.count": 8}
-    settings = centre_settings(database_url)
+    # The agents post every 0.5 s from this test's own thread, which shares the GIL with
+    # the centre's: a grace of 1.5 s keeps a loaded machine from making batches late.
+    settings = centre_settings(database_url, grace_s=1.5)
     with ThreadedCentre(settings) as centre, centre.client() as client:
         register_road(client, RoadSimulator(live_scenario("noiseless", changes)).road)
         # The road does not depend on the clock: start the world now that it is registered.
