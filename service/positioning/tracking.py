@@ -72,10 +72,10 @@ def _log_d2(
     return lg
 
 
-def _bins(lg: Float32Array) -> IntArray:
+def _bins(lg: Float32Array) -> npt.NDArray[np.int32]:
     """Table bin of each ``L``; beyond the last bin, the last."""
-    bins: IntArray = np.minimum(
-        ((lg - np.float32(_L0)) * np.float32(1.0 / _DL)).astype(np.intp), _BINS - 1
+    bins: npt.NDArray[np.int32] = np.minimum(
+        ((lg - np.float32(_L0)) * np.float32(1.0 / _DL)).astype(np.int32), _BINS - 1
     )
     return bins
 
@@ -107,7 +107,7 @@ def _strongest(window: WindowReading, limit: int) -> list[tuple[int, float, int]
 class TrackerConfig:
     """Parameters of the motion model and of the filter (units in the names)."""
 
-    particles: int = 192
+    particles: int = 160
     speed_max_mps: float = 12.0
     accel_sigma_mps2: float = 1.5
     accel_max_mps2: float = 3.0
@@ -520,7 +520,7 @@ class ParticleTracker:
         row_of = np.repeat(np.arange(rows), lengths)
         col_of = np.arange(len(flat)) - np.repeat(np.cumsum(lengths) - lengths, lengths)
         index = np.zeros((rows, width + k), dtype=np.intp)
-        base = np.full((rows, width + k), zero_base, dtype=np.intp)
+        base = np.full((rows, width + k), zero_base, dtype=np.int32)
         offset = np.zeros((rows, width + k), dtype=np.float32)
         slope = np.zeros((rows, width + k), dtype=np.float32)
         weight = np.zeros((rows, width + k), dtype=np.float32)
@@ -539,8 +539,11 @@ class ParticleTracker:
         weight[row_of, col_of] = -0.5 / variance
         if k:
             heard_mask = np.zeros((rows, len(road.ap_s)), dtype=bool)
-            for r, w in enumerate(windows):
-                heard_mask[r, list(w.ap_index)] = True
+            every = [len(w.ap_index) for w in windows]
+            heard_mask[
+                np.repeat(np.arange(rows), every),
+                np.fromiter((a for w in windows for a in w.ap_index), np.intp, sum(every)),
+            ] = True
             # Silent candidates: nearest along the road first, within range, not heard.
             along = np.abs(road.ap_s[None, :] - s.mean(axis=1)[:, None])
             along = np.where(heard_mask | (along > cfg.detection_range_m), np.inf, along)
@@ -569,16 +572,22 @@ class ParticleTracker:
     def _resample(
         self, w: Float32Array, s: Float32Array, v: Float32Array, t: Float32Array
     ) -> tuple[Float32Array, Float32Array, Float32Array]:
-        """Systematic resampling of each row, then a small roughening jitter."""
+        """Systematic resampling of each row, then a small roughening jitter.
+
+        With points ``(k + u)/n`` and cumulative weights C, particle j is drawn
+        ``ceil(n·C_j − u) − ceil(n·C_{j−1} − u)`` times: counts, then one ``repeat`` over all
+        rows, in linear time.
+        """
         cfg, road, rng = self.config, self.road, self._rng
         rows, n = w.shape
-        # float64 here: the row offsets below would cost float32 its resolution.
         cumulative = np.cumsum(w, axis=1, dtype=np.float64)
-        cumulative[:, -1] = 1.0
-        offsets = np.arange(rows)[:, None]
-        points = (np.arange(n)[None, :] + rng.uniform(0.0, 1.0, (rows, 1))) / n
-        flat = np.searchsorted((cumulative + offsets).ravel(), (points + offsets).ravel())
-        pick = np.minimum(flat.reshape(rows, n) - offsets * n, n - 1)
+        cumulative /= cumulative[:, -1:]
+        u = rng.uniform(0.0, 1.0, (rows, 1))
+        edges = np.ceil(n * cumulative - u).astype(np.intp)
+        edges[:, -1] = n
+        counts = np.diff(edges, axis=1, prepend=0)
+        pick = np.repeat(np.arange(rows * n), counts.ravel()).reshape(rows, n)
+        pick -= np.arange(rows)[:, None] * n
         jitter = rng.standard_normal((3, rows, n), dtype=np.float32)
         s = np.take_along_axis(s, pick, axis=1) + jitter[0] * np.float32(cfg.roughen_s_m)
         t = np.take_along_axis(t, pick, axis=1) + jitter[1] * np.float32(cfg.roughen_t_m)
