@@ -212,7 +212,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     # Imported here so that a bad argument is reported without loading zenoh.
     import zenoh
 
-    from ap_agent.publisher import Publisher, describe_zenoh_error
+    from ap_agent.publisher import Publisher
+    from ap_agent.zenoh_config import describe_zenoh_error
 
     try:
         publisher = Publisher(settings, probe_handler=probe_handler)

@@ -49,6 +49,7 @@ from ap_agent.wire import (
     obs_key,
     probe_key,
 )
+from ap_agent.zenoh_config import describe_zenoh_error, session_config
 
 log = logging.getLogger(__name__)
 
@@ -201,40 +202,19 @@ def format_counters(counts: Counter[str]) -> str:
     return f"{plain or 'nothing yet'}; skipped: {skips or 'none'}"
 
 
-_RUST_LOCATION: Final = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
-_JSON5_MESSAGE: Final = re.compile(r'msg: "(.*?)"')
-
-
-def describe_zenoh_error(exc: BaseException) -> str:
-    """A zenoh error as one readable line: no Rust source locations, no debug wrapping."""
-    text = _RUST_LOCATION.sub("", str(exc))
-    inner = _JSON5_MESSAGE.search(text)
-    if inner:
-        text = inner.group(1)
-    return " ".join(text.split())
-
-
 def zenoh_config(settings: AgentSettings) -> zenoh.Config:
-    """The session config: the operator's file (if any) under the explicit settings.
-
-    Listen endpoints are always explicit (zenoh's default listens on every interface);
-    ``connect``/``listen`` override the file only when given. Raises ``ValueError`` for
-    an unreadable file, ``zenoh.ZError`` for a bad value.
-    """
-    if settings.zenoh_config is not None:
-        try:
-            config = zenoh.Config.from_file(str(settings.zenoh_config))
-        except zenoh.ZError as exc:
-            raise ValueError(f"{settings.zenoh_config}: {describe_zenoh_error(exc)}") from None
-    else:
-        config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(settings.mode))
-    config.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
-    if settings.connect:
-        config.insert_json5("connect/endpoints", json.dumps(settings.connect))
-    if settings.listen or settings.zenoh_config is None:
-        config.insert_json5("listen/endpoints", json.dumps(settings.listen))
-    return config
+    """The session config: the operator's file (if any) under the explicit settings
+    (:func:`ap_agent.zenoh_config.session_config`). Raises ``ValueError`` for an
+    unreadable or invalid file or value."""
+    explicit = settings.model_fields_set
+    return session_config(
+        config_file=settings.zenoh_config,
+        mode=settings.mode,
+        multicast_scouting=settings.multicast_scouting,
+        listen=settings.listen,
+        connect=settings.connect,
+        listen_explicit="listen" in explicit,
+    )
 
 
 @dataclass(slots=True)

@@ -27,7 +27,6 @@ import asyncio
 import contextlib
 import json
 import logging
-import re
 import threading
 import time
 from collections import deque
@@ -45,6 +44,8 @@ from ap_agent.wire import (
     position_key,
     probe_key,
 )
+from ap_agent.zenoh_config import describe_zenoh_error
+from ap_agent.zenoh_config import session_config as shared_session_config
 from service.adapters.fanout import EncodedFix
 from service.engine import CalibrationAttempt, Registry
 from service.runtime import Centre, RateLimitedLog
@@ -59,50 +60,21 @@ _WAKE_FALLBACK_S: Final = 0.1
 """The drain task looks at the deque at least this often: a batch appended by one zenoh
 thread while another saw the deque non-empty and the drain task emptied it in between
 waits at most this long."""
-_RUST_LOCATION: Final = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
-_JSON5_MESSAGE: Final = re.compile(r'msg: "(.*?)"')
-
-
-def describe_zenoh_error(exc: BaseException) -> str:
-    """A zenoh error as one readable line: no Rust source locations, no debug wrapping."""
-    text = _RUST_LOCATION.sub("", str(exc))
-    inner = _JSON5_MESSAGE.search(text)
-    if inner:
-        text = inner.group(1)
-    return " ".join(text.split())
 
 
 def session_config(settings: CentreSettings) -> zenoh.Config:
-    """The session's configuration: the operator's file (if any) under the settings.
-
-    Mode and multicast scouting always come from the settings. Listen endpoints too,
-    unless a file is given that sets its own and ``zenoh_listen`` was not set explicitly
-    (zenoh's own default listens on every interface, so it never applies); connect
-    endpoints come from the settings when given. Raises ``ValueError`` for an unreadable
-    or invalid file or value.
-    """
-    path = settings.zenoh_config_file
-    try:
-        config = zenoh.Config.from_file(str(path)) if path is not None else zenoh.Config()
-    except zenoh.ZError as exc:
-        raise ValueError(f"{path}: {describe_zenoh_error(exc)}") from None
+    """The session's configuration: the operator's file (if any) under the settings
+    (:func:`ap_agent.zenoh_config.session_config`). Raises ``ValueError`` for an
+    unreadable or invalid file or value."""
     explicit = settings.model_fields_set
-    file_listens = path is not None and config.get_json("listen/endpoints") != _default_listen()
-    try:
-        config.insert_json5("mode", json.dumps(settings.zenoh_mode))
-        config.insert_json5("scouting/multicast/enabled", json.dumps(settings.zenoh_scouting))
-        if "zenoh_listen" in explicit or not file_listens:
-            config.insert_json5("listen/endpoints", json.dumps(settings.zenoh_listen))
-        if settings.zenoh_connect or "zenoh_connect" in explicit:
-            config.insert_json5("connect/endpoints", json.dumps(settings.zenoh_connect))
-    except zenoh.ZError as exc:
-        raise ValueError(describe_zenoh_error(exc)) from None
-    return config
-
-
-def _default_listen() -> Any:
-    """zenoh's own default listen endpoints (every interface), as ``get_json`` gives them."""
-    return zenoh.Config().get_json("listen/endpoints")
+    return shared_session_config(
+        config_file=settings.zenoh_config_file,
+        mode=settings.zenoh_mode,
+        multicast_scouting=settings.zenoh_scouting,
+        listen=settings.zenoh_listen,
+        connect=settings.zenoh_connect,
+        listen_explicit="zenoh_listen" in explicit,
+    )
 
 
 class _Outbox:

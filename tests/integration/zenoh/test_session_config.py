@@ -15,6 +15,8 @@ from pathlib import Path
 import pytest
 from centre_support import ProcessCentre, free_port
 
+from ap_agent.publisher import zenoh_config
+from ap_agent.settings import AgentSettings
 from service.adapters.zenoh_bus import session_config
 from service.settings import CentreSettings
 
@@ -66,6 +68,23 @@ def test_a_file_without_listeners_never_means_every_interface(tmp_path: Path) ->
     path.write_text('{ transport: { auth: { usrpwd: { user: "centre", password: "x" } } } }')
     config = session_config(CentreSettings(zenoh_config_file=path))
     assert read(config, "listen/endpoints") == ["tcp/127.0.0.1:7447"]
+
+
+def test_an_agent_builds_its_session_the_same_way(tmp_path: Path) -> None:
+    """The agent shares the rule (ap_agent.zenoh_config): a file without listeners does
+    not make a peer agent listen on every interface; its connect endpoints stay unless
+    the agent names its own."""
+    path = tmp_path / "agent.json5"
+    path.write_text('{ connect: { endpoints: ["tcp/10.0.0.1:7447"] } }')
+    settings = AgentSettings(ap_id="L-0001", source="pcap:x.pcap", mode="peer", zenoh_config=path)
+    config = zenoh_config(settings)
+    assert read(config, "mode") == "peer"
+    assert read(config, "listen/endpoints") == []
+    assert read(config, "connect/endpoints") == ["tcp/10.0.0.1:7447"]
+    own = AgentSettings(
+        ap_id="L-0001", source="pcap:x.pcap", zenoh_config=path, connect=["tcp/127.0.0.1:1"]
+    )
+    assert read(zenoh_config(own), "connect/endpoints") == ["tcp/127.0.0.1:1"]
 
 
 def test_a_broken_file_is_named(tmp_path: Path) -> None:
