@@ -16,7 +16,7 @@ from service.positioning.calibration import (
     fit_a_and_lambda,
 )
 from service.positioning.fix import Fix
-from service.positioning.fusion import fuse
+from service.positioning.fusion import CASES, fuse
 from service.positioning.geometry import LABELS, PairRelation, Point, Subgrid, pair_relation
 from service.positioning.layout import RoadLines, regular_lines, subgrids_from_lines
 from service.positioning.ranging import (
@@ -29,6 +29,7 @@ from service.positioning.ranging import (
 )
 
 __all__ = [
+    "CASES",
     "DEFAULT_FILTER_BOUNDS",
     "LABELS",
     "CalibrationResult",

@@ -40,6 +40,22 @@ from service.positioning.geometry import (
     tangent_point,
 )
 
+CASES: tuple[str, ...] = (
+    "k4",
+    "k3_s0",
+    "k3_s1",
+    "k3_s2",
+    "k3_s3",
+    "k2_opp_intersect",
+    "k2_opp_tangent",
+    "k2_opp_separate",
+    "k2_same_intersect",
+    "k2_same_construct",
+    "k1",
+    "k1_no_history",
+)
+"""Every case name a fix of :func:`fuse` can carry (ALGORITHM.md's names)."""
+
 TANGENT_TIE_M = 1e-9
 """k = 1: two tangent points closer than this along the heading are a tie (m)."""
 

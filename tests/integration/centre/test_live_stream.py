@@ -22,6 +22,7 @@ from centre_support import (
 )
 
 from ap_agent.sources.simulator import RoadSimulator
+from service.positioning import CASES
 
 GARBAGE_CAR = "02:ff:00:00:00:02"
 
@@ -204,20 +205,7 @@ def test_live_road_gives_fixes_and_shrugs_off_garbage(database_url: str) -> None
                     x, y = simulator.truth.position(mac, fix["ts"])
                     errors.append(math.hypot(fix["x"] - x, fix["y"] - y))
         assert cases["k4"] >= 15, cases
-        assert set(cases) <= {
-            "k4",
-            "k3_s0",
-            "k3_s1",
-            "k3_s2",
-            "k3_s3",
-            "k2_opp_intersect",
-            "k2_opp_tangent",
-            "k2_opp_separate",
-            "k2_same_intersect",
-            "k2_same_construct",
-            "k1",
-            "k1_no_history",
-        }
+        assert set(cases) <= set(CASES)
         assert max(errors) < 0.5, sorted(errors)[-5:]
 
         # Windowed track queries.

@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 
 from service.positioning import (
+    CASES,
     FilterBounds,
     PeerSamples,
     Subgrid,
@@ -48,20 +49,7 @@ def test_fusion_vector(vector: dict[str, Any], clamp: bool) -> None:
 
 def test_fusion_vectors_cover_every_case() -> None:
     cases = {v["expected"]["case"] for v in VECTORS["fusion"]}
-    assert cases == {
-        "k4",
-        "k3_s0",
-        "k3_s1",
-        "k3_s2",
-        "k3_s3",
-        "k2_opp_intersect",
-        "k2_opp_tangent",
-        "k2_opp_separate",
-        "k2_same_intersect",
-        "k2_same_construct",
-        "k1",
-        "k1_no_history",
-    }
+    assert cases == set(CASES)
 
 
 def test_vector_road_frame_matches_subgrid_frame() -> None:

@@ -20,6 +20,7 @@ from hypothesis import HealthCheck, assume, event, find, given, settings
 from hypothesis import strategies as st
 
 from service.positioning import (
+    CASES,
     LABELS,
     Subgrid,
     fuse,
@@ -36,20 +37,6 @@ from service.positioning.geometry import (
 )
 
 Point = tuple[float, float]
-CASES = (
-    "k4",
-    "k3_s0",
-    "k3_s1",
-    "k3_s2",
-    "k3_s3",
-    "k2_opp_intersect",
-    "k2_opp_tangent",
-    "k2_opp_separate",
-    "k2_same_intersect",
-    "k2_same_construct",
-    "k1",
-    "k1_no_history",
-)
 
 
 @dataclass(frozen=True)
