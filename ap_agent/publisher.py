@@ -202,6 +202,32 @@ def format_counters(counts: Counter[str]) -> str:
     return f"{plain or 'nothing yet'}; skipped: {skips or 'none'}"
 
 
+def declare_batch_publisher(
+    session: zenoh.Session, key: str, cache_batches: int, heartbeat_s: float
+) -> Any:
+    """The advanced publisher of one AP's batches: a cache of ``cache_batches`` for the
+    centre's recovery, heartbeat miss detection every ``heartbeat_s`` s, publisher
+    detection, reliable, congestion control BLOCK (replies too). Tools that play agents
+    (tests, benchmarks) declare theirs here, so they publish as the agent does."""
+    return zenoh.ext.declare_advanced_publisher(
+        session,
+        key,
+        encoding=zenoh.Encoding.APPLICATION_JSON,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+        cache=zenoh.ext.CacheConfig(
+            cache_batches,
+            replies_config=zenoh.ext.RepliesConfig(
+                congestion_control=zenoh.CongestionControl.BLOCK
+            ),
+        ),
+        sample_miss_detection=zenoh.ext.MissDetectionConfig(
+            heartbeat=heartbeat_s, sporadic_heartbeat=None
+        ),
+        publisher_detection=True,
+    )
+
+
 def zenoh_config(settings: AgentSettings) -> zenoh.Config:
     """The session config: the operator's file (if any) under the explicit settings
     (:func:`ap_agent.zenoh_config.session_config`). Raises ``ValueError`` for an
@@ -502,22 +528,11 @@ class Publisher:
         a subscriber (the centre ``put``s a request) and a queryable (it ``get``s one and
         waits for the outcome)."""
         settings = self.settings
-        publisher = zenoh.ext.declare_advanced_publisher(
+        publisher = declare_batch_publisher(
             session,
             obs_key(settings.ap_id, settings.prefix),
-            encoding=zenoh.Encoding.APPLICATION_JSON,
-            congestion_control=zenoh.CongestionControl.BLOCK,
-            reliability=zenoh.Reliability.RELIABLE,
-            cache=zenoh.ext.CacheConfig(
-                settings.cache_batches,
-                replies_config=zenoh.ext.RepliesConfig(
-                    congestion_control=zenoh.CongestionControl.BLOCK
-                ),
-            ),
-            sample_miss_detection=zenoh.ext.MissDetectionConfig(
-                heartbeat=settings.heartbeat, sporadic_heartbeat=None
-            ),
-            publisher_detection=True,
+            settings.cache_batches,
+            settings.heartbeat,
         )
         token = session.liveliness().declare_token(liveliness_key(settings.ap_id, settings.prefix))
         key = probe_key(settings.ap_id, settings.prefix)

@@ -69,8 +69,8 @@ def free_port() -> int:
 def run_publisher(options: dict[str, Any]) -> None:
     """Publish the synthetic road's batches for this process's APs until SIGTERM."""
     import zenoh
-    import zenoh.ext
 
+    from ap_agent.publisher import declare_batch_publisher
     from ap_agent.wire import liveliness_key, obs_key
 
     stop = threading.Event()
@@ -88,24 +88,7 @@ def run_publisher(options: dict[str, Any]) -> None:
     boot = time.time_ns()
     with zenoh.open(config) as session:
         publishers = {
-            ap_id: zenoh.ext.declare_advanced_publisher(
-                session,
-                obs_key(ap_id),
-                encoding=zenoh.Encoding.APPLICATION_JSON,
-                congestion_control=zenoh.CongestionControl.BLOCK,
-                reliability=zenoh.Reliability.RELIABLE,
-                cache=zenoh.ext.CacheConfig(
-                    600,
-                    replies_config=zenoh.ext.RepliesConfig(
-                        congestion_control=zenoh.CongestionControl.BLOCK
-                    ),
-                ),
-                sample_miss_detection=zenoh.ext.MissDetectionConfig(
-                    heartbeat=0.5, sporadic_heartbeat=None
-                ),
-                publisher_detection=True,
-            )
-            for ap_id in heard
+            ap_id: declare_batch_publisher(session, obs_key(ap_id), 600, 0.5) for ap_id in heard
         }
         tokens = [session.liveliness().declare_token(liveliness_key(a)) for a in heard]
         sys.stdout.write("ready\n")

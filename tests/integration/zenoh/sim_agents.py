@@ -32,8 +32,8 @@ import time
 from typing import Any
 
 import zenoh
-import zenoh.ext
 
+from ap_agent.publisher import declare_batch_publisher
 from ap_agent.sources.scenario import load_scenario, override
 from ap_agent.sources.simulator import RoadSimulator
 from ap_agent.wire import (
@@ -100,24 +100,7 @@ def main() -> int:
     probes: queue.SimpleQueue[str] = queue.SimpleQueue()
     with session:
         publishers = {
-            ap_id: zenoh.ext.declare_advanced_publisher(
-                session,
-                obs_key(ap_id),
-                encoding=zenoh.Encoding.APPLICATION_JSON,
-                congestion_control=zenoh.CongestionControl.BLOCK,
-                reliability=zenoh.Reliability.RELIABLE,
-                cache=zenoh.ext.CacheConfig(
-                    600,
-                    replies_config=zenoh.ext.RepliesConfig(
-                        congestion_control=zenoh.CongestionControl.BLOCK
-                    ),
-                ),
-                sample_miss_detection=zenoh.ext.MissDetectionConfig(
-                    heartbeat=0.5, sporadic_heartbeat=None
-                ),
-                publisher_detection=True,
-            )
-            for ap_id in ap_ids
+            ap_id: declare_batch_publisher(session, obs_key(ap_id), 600, 0.5) for ap_id in ap_ids
         }
         tokens = [session.liveliness().declare_token(liveliness_key(a)) for a in ap_ids]
         probe_subscriber = session.declare_subscriber(
