@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import difflib
+import gc
 import importlib.util
 import logging
 import signal
@@ -179,6 +180,13 @@ def serve(settings: CentreSettings) -> int:
         timeout_graceful_shutdown=10,
     )
     server = uvicorn.Server(config)
+    # The collector's full passes walk every live object (open windows, tracks, the latest
+    # fixes, history waiting to be written) and stall the loop for tens of ms: the
+    # window-to-WebSocket p99 at 200 vehicles went from 138 ms to 44 ms with the start-up
+    # objects frozen and full passes a hundred times rarer (bench/bench_zenoh_ws.py).
+    # Reference counting still frees everything that is not in a cycle at once.
+    gc.freeze()
+    gc.set_threshold(50_000, 50, 1000)
     # uvicorn shuts down gracefully on SIGTERM and Ctrl-C, then raises the signal again
     # for its previous handler; this one notes it, so a graceful stop exits with 0.
     stopped_by: list[int] = []

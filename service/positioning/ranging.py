@@ -77,10 +77,12 @@ def gaussian_filter(
     n = len(samples)
     if n == 0:
         return None
-    mu = math.fsum(samples) / n
+    # Plain sums: a window holds tens of samples in whole dB, where math.fsum's exactness
+    # buys nothing and costs a third of the filter's time on the engine's hot path.
+    mu = sum(samples) / n
     if n < 3:
         return mu
-    sigma = math.sqrt(math.fsum((x - mu) ** 2 for x in samples) / n)
+    sigma = math.sqrt(sum([(x - mu) * (x - mu) for x in samples]) / n)
     if sigma == 0.0:
         return mu
     lo = mu - bounds.k_lo * sigma
@@ -88,7 +90,7 @@ def gaussian_filter(
     kept = [x for x in samples if lo <= x <= hi]
     if not kept:
         return mu
-    return math.fsum(kept) / len(kept)
+    return sum(kept) / len(kept)
 
 
 def truncated_normal_shift(bounds: FilterBounds = DEFAULT_FILTER_BOUNDS) -> float:
