@@ -1964,6 +1964,10 @@ components:
         dropped:
           type: integer
           title: Dropped
+        refused:
+          type: integer
+          title: Refused
+          description: Rows the database refused (bad data), dropped.
         failing:
           type: boolean
           title: Failing
@@ -1978,6 +1982,7 @@ components:
       - capacity
       - written
       - dropped
+      - refused
       - failing
       - error
       title: HistoryHealth

@@ -32,6 +32,7 @@ import contextlib
 import dataclasses
 import hashlib
 import hmac
+import itertools
 import logging
 import math
 import time
@@ -40,6 +41,8 @@ from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any, Protocol
+
+from sqlalchemy.exc import DataError, IntegrityError
 
 from ap_agent.wire import BatchRejectedError, decode_raw_batch
 from service.adapters.fixjson import history_row
@@ -63,6 +66,9 @@ CLIENT_OBSERVATION_CAUSES = frozenset(
     {"bad_observation", "bad_mac", "bad_rssi", "bad_ts", "clock_skew"}
 )
 """Observation causes that are the sender's fault (``late`` and ``overflow`` are not)."""
+
+PREDICTED = "predicted"
+"""Case of a tracking fix for a window in which no AP heard the vehicle."""
 
 _MAX_REPORT_ERRORS = 20
 _MAX_PENDING_CALIBRATIONS = 10_000
@@ -240,7 +246,10 @@ class HistoryWriter:
         self._in_flight = 0
         self.written = 0
         self.dropped = 0
+        self.refused = 0
+        """Rows the database refused outright (bad data): dropped, never retried."""
         self.state = FailureState(log, "history writes")
+        self._refused_log = RateLimitedLog(log)
 
     @property
     def buffered(self) -> int:
@@ -261,6 +270,13 @@ class HistoryWriter:
         async with self._database.sessions() as session, session.begin():
             await repository.insert_fixes(session, rows)
 
+    def _requeue(self, rows: list[dict[str, Any]]) -> None:
+        """Put unwritten rows back at the front of the buffer, as many as fit."""
+        room = self.capacity - len(self._buffer)
+        keep = rows[len(rows) - room :] if room < len(rows) else rows
+        self.dropped += len(rows) - len(keep)
+        self._buffer.extendleft(reversed(keep))
+
     async def flush_once(self) -> bool:
         """Write one batch; return False when the database failed (rows kept)."""
         count = min(self._batch_size, len(self._buffer))
@@ -268,13 +284,35 @@ class HistoryWriter:
         self._in_flight = count
         try:
             await self._write(rows)
+        except (DataError, IntegrityError) as exc:
+            # The database refuses what is in these rows, and would every time: write them
+            # one by one and drop (count) the ones it refuses, instead of retrying forever.
+            written = refused = 0
+            rest: list[dict[str, Any]] = []
+            for n, row in enumerate(rows):
+                try:
+                    await self._write([row])
+                except (DataError, IntegrityError):
+                    refused += 1
+                except Exception:
+                    rest = rows[n:]  # the database itself is failing now: retry these
+                    break
+                else:
+                    written += 1
+            self._in_flight = 0
+            self.written += written
+            self.refused += refused
+            self._refused_log.warning(
+                "refused", time.time(), "the database refused %d fix rows: %s", refused, exc
+            )
+            if not rest:
+                return True
+            self._requeue(rest)
+            return False
         except Exception as exc:
             self._in_flight = 0
             self.state.failed(exc)
-            room = self.capacity - len(self._buffer)
-            keep = rows[len(rows) - room :] if room < len(rows) else rows
-            self.dropped += len(rows) - len(keep)
-            self._buffer.extendleft(reversed(keep))
+            self._requeue(rows)
             return False
         self._in_flight = 0
         self.state.succeeded()
@@ -438,7 +476,10 @@ class Centre:
                 subgrids,
                 {s.subgrid_id: registry.geometry[s.subgrid_id] for s in subgrids},
             )
-        self.engine.set_registry(registry)
+        owned_aps = {a.ap_id for a in registry.aps}
+        self.engine.set_registry(
+            registry, (a.mac for a in self.registry.aps if a.ap_id not in owned_aps)
+        )
         self._engine_aps = frozenset(a.ap_id for a in registry.aps)
         self._all_aps = frozenset(a.ap_id for a in self.registry.aps)
         for listener in tuple(self._registry_listeners):
@@ -594,7 +635,13 @@ class Centre:
         if fixes:
             latest = self.latest
             for fix in fixes:
-                latest[fix.mac] = fix
+                previous = latest.get(fix.mac)
+                if fix.case == PREDICTED and previous is not None:
+                    # Nobody heard the vehicle: its last fix stays what /v1/vehicles shows
+                    # (and dates it), carrying the tracker's newer prediction.
+                    latest[fix.mac] = dataclasses.replace(previous, filtered=fix.filtered)
+                else:
+                    latest[fix.mac] = fix
             for listener in tuple(self._listeners):
                 try:
                     listener(fixes)
@@ -696,11 +743,10 @@ class Centre:
             return
         items = list(pending)
         try:
-            by_trigger: dict[str, list[CalibrationAttempt]] = {}
-            for attempt, trigger in items:
-                by_trigger.setdefault(trigger, []).append(attempt)
             async with self.database.sessions() as session, session.begin():
-                for trigger, attempts in by_trigger.items():
+                # In the order they were made, a run of one trigger at a time.
+                for trigger, run in itertools.groupby(items, key=lambda item: item[1]):
+                    attempts = [attempt for attempt, _trigger in run]
                     await repository.record_calibrations(session, attempts, trigger)
         except Exception as exc:
             self._calibration_state.failed(exc)
@@ -823,6 +869,7 @@ class Centre:
                 "capacity": self.history.capacity,
                 "written": self.history.written,
                 "dropped": self.history.dropped,
+                "refused": self.history.refused,
                 "failing": self.history.state.failing,
                 "error": self.history.state.last_error,
             },

@@ -187,6 +187,7 @@ class CentreCollector(Collector):
         for name, value, text in (
             ("rssi_history_written", history.written, "Fixes written to the history."),
             ("rssi_history_dropped", history.dropped, "Fixes dropped: buffer full or stop."),
+            ("rssi_history_refused", history.refused, "Fix rows the database refused."),
         ):
             family = CounterMetricFamily(name, text)
             family.add_metric([], value)

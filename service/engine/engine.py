@@ -221,6 +221,8 @@ class EngineStats:
     calibration_samples: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
     windows_closed: int = 0
+    windows_unplaced: int = 0
+    """Closed windows heard only by APs that belong to no subgrid: no fix."""
     fixes: Counter[str] = field(default_factory=Counter)
     """Per ``method:case``."""
     tracks_forgotten: int = 0
@@ -270,18 +272,23 @@ class Engine:
 
     # -- registry --------------------------------------------------------------------
 
-    def set_registry(self, registry: Registry) -> None:
+    def set_registry(self, registry: Registry, other_ap_macs: Iterable[str] = ()) -> None:
         """Take a new registry now; λ, tracks, open windows and samples carry over.
 
-        A subgrid keeps its current λ across a reload unless the registry brings a newer
-        accepted value; new subgrids start from ``lambda_current`` or λ0.
+        A subgrid that is still there keeps the λ the engine has for it (its calibrations
+        are this engine's) unless its λ0 changed; new subgrids start from
+        ``lambda_current`` or λ0. ``other_ap_macs`` are the MACs of APs on roads this
+        engine does not position (a centre that owns some roads): their frames are APs'
+        probes, never vehicles, and are dropped (cause ``other_road_ap``).
         """
         if not registry.geometry and registry.subgrids:
             registry = Registry.validated(registry.roads, registry.aps, registry.subgrids)
         self.registry = registry
         self._roads: dict[str, RoadInfo] = {r.road_id: r for r in registry.roads}
         self._aps: dict[str, APInfo] = {a.ap_id: a for a in registry.aps}
-        self._ap_by_mac: dict[str, str] = {a.mac: a.ap_id for a in registry.aps}
+        # AP MAC → its id here, or None for an AP on a road this engine does not position.
+        self._ap_by_mac: dict[str, str | None] = dict.fromkeys(other_ap_macs)
+        self._ap_by_mac.update({a.mac: a.ap_id for a in registry.aps})
         states: dict[str, _SubgridState] = {}
         by_ap: dict[str, list[tuple[_SubgridState, str]]] = {}
         for info in registry.subgrids:
@@ -327,7 +334,8 @@ class Engine:
         """Take one validated observation heard by ``ap_id``; return a reject cause or None.
 
         Causes: ``unknown_ap`` (the receiving AP is not registered), ``bad_rssi`` (not a
-        number in [-120, 0] dBm), ``bad_ts`` (not finite), ``late`` (its window has closed),
+        number in [-120, 0] dBm), ``bad_ts`` (not finite), ``other_road_ap`` (the sender is
+        an AP of a road this engine does not position), ``late`` (its window has closed),
         ``overflow`` (the open-window or per-AP sample bound is reached). The wire schema
         already refuses bad values; the checks here keep a caller that skipped it from
         breaking a window.
@@ -343,8 +351,11 @@ class Engine:
             return "bad_ts"
         if rssi < self._rssi_floor:
             self._rssi_floor = rssi
-        peer = self._ap_by_mac.get(mac)
-        if peer is not None:
+        if mac in self._ap_by_mac:
+            peer = self._ap_by_mac[mac]
+            if peer is None:
+                self.stats.rejected["other_road_ap"] += 1
+                return "other_road_ap"
             key = (ap_id, peer)
             samples = self._samples.get(key)
             if samples is None:
@@ -392,7 +403,7 @@ class Engine:
         return causes
 
     def is_ap_mac(self, mac: str) -> bool:
-        """Whether ``mac`` belongs to a registered AP (an AP-to-AP sample)."""
+        """Whether ``mac`` belongs to a registered AP, on this engine's roads or another's."""
         return mac in self._ap_by_mac
 
     # -- windows → fixes -------------------------------------------------------------
@@ -400,8 +411,11 @@ class Engine:
     def advance(self, now: float) -> list[PositionFix]:
         """Close every window whose end plus grace is before ``now``; return their fixes.
 
-        Fixes come in window order, then MAC order, then method order. Tracks idle for
-        longer than ``track_idle_s`` are forgotten (checked every tenth of that time).
+        Fixes come in window order; within a window, the heard vehicles in MAC order (each
+        in method order), then, with tracking, the predictions for alive vehicles nobody
+        heard, in MAC order. A window heard only by APs that belong to no subgrid gives no
+        fix (counted in ``stats.windows_unplaced``). Tracks idle for longer than
+        ``track_idle_s`` are forgotten (checked every tenth of that time).
         """
         w, g = self.settings.window_s, self.settings.grace_s
         # The highest window index whose deadline has passed, opened or not.
@@ -436,9 +450,14 @@ class Engine:
         predictions for alive vehicles that no AP heard in it."""
         bounds = self.settings.filter_bounds
         closed: list[tuple[str, float, dict[str, tuple[float, int]], dict[str, float]]] = []
+        subgrids_of_ap = self._subgrids_of_ap
         for mac in sorted(windows):
             window = windows[mac]
             self.stats.windows_closed += 1
+            if not any(ap_id in subgrids_of_ap for ap_id in window.rssi):
+                # Heard by APs of no subgrid (registered, not yet in one): nothing to fuse.
+                self.stats.windows_unplaced += 1
+                continue
             filtered: dict[str, tuple[float, int]] = {}
             means: dict[str, float] = {}
             for ap_id, samples in window.rssi.items():

@@ -3,7 +3,8 @@
 An agent numbers its batches 0, 1, 2, … from each boot. A repeated ``(ap_id, boot, seq)``
 is a duplicate (a re-delivery, or history replayed to a restarted subscriber); a jump
 forward leaves a gap that a later recovery may fill. Memory is bounded: per AP only the
-two latest boots, and per boot only the last ``horizon`` sequence numbers, are kept.
+``boots_per_ap`` most recently seen boots, and per boot only the last ``horizon`` sequence
+numbers, are kept.
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ class SequenceTracker:
     """Classifies each batch header and counts gaps, recoveries and duplicates."""
 
     horizon: int = 100_000
+    boots_per_ap: int = 4
+    """Boots remembered per AP, the least recently seen forgotten first."""
     gaps: int = 0
     """Batches found missing so far (each counted once, when the jump is seen)."""
     recovered: int = 0
@@ -41,18 +44,18 @@ class SequenceTracker:
     def check(self, ap_id: str, boot: int, seq: int) -> SeqVerdict:
         """Verdict for one batch header; updates the counters."""
         boots = self._boots.setdefault(ap_id, {})
-        state = boots.get(boot)
+        state = boots.pop(boot, None)
         if state is None:
-            if boots and boot < min(boots) and len(boots) >= 2:
-                # An older boot than both kept: its batches were seen long ago.
-                self.duplicates += 1
-                return SeqVerdict.DUPLICATE
-            boots[boot] = state = _BootState(highest=seq)
+            # A boot not seen (lately) is a new run of the agent, whatever its number: a
+            # clock set back gives a smaller one, and must not silence the AP.
+            state = _BootState(highest=seq)
             # A first batch with seq > 0 means the start of this boot was missed.
             self._mark_missing(state, 0, seq)
-            while len(boots) > 2:
-                del boots[min(boots)]
+            boots[boot] = state
+            while len(boots) > self.boots_per_ap:
+                del boots[next(iter(boots))]  # the least recently seen
             return SeqVerdict.NEW
+        boots[boot] = state  # now the most recently seen
         if seq > state.highest:
             self._mark_missing(state, state.highest + 1, seq)
             state.highest = seq

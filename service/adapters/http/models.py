@@ -429,6 +429,7 @@ class HistoryHealth(BaseModel):
     capacity: int
     written: int
     dropped: int
+    refused: Annotated[int, Field(description="Rows the database refused (bad data), dropped.")]
     failing: bool
     error: str | None
 

@@ -172,7 +172,8 @@ def calibration_row(attempt: CalibrationAttempt, trigger: str) -> CalibrationRow
 async def record_calibrations(
     session: AsyncSession, attempts: Sequence[CalibrationAttempt], trigger: str
 ) -> list[CalibrationRow]:
-    """Insert the attempts of existing subgrids and store each accepted λ as current.
+    """Insert the attempts of existing subgrids and store each accepted λ as current,
+    unless a newer one is stored already.
 
     Attempts of subgrids deleted in the meantime are skipped; returns the rows inserted
     (flushed: their ids are set), in the order of ``attempts``.
@@ -188,9 +189,17 @@ async def record_calibrations(
     session.add_all(rows)
     for attempt in kept:
         if attempt.result.accepted:
+            # Only a newer attempt moves the stored λ: attempts written late (after an
+            # outage) or by another centre never take it back to an older value.
             await session.execute(
                 update(SubgridRow)
-                .where(SubgridRow.id == attempt.subgrid_id)
+                .where(
+                    SubgridRow.id == attempt.subgrid_id,
+                    or_(
+                        SubgridRow.lambda_updated_at.is_(None),
+                        SubgridRow.lambda_updated_at <= attempt.at,
+                    ),
+                )
                 .values(lambda_current=attempt.result.lambda_in_force, lambda_updated_at=attempt.at)
             )
     await session.flush()

@@ -21,9 +21,13 @@ import httpx
 from centre_support import ThreadedCentre, centre_settings
 from sqlalchemy.engine import make_url
 
+from service.adapters.fixjson import history_row
 from service.adapters.sql import repository
+from service.adapters.sql.migrate import upgrade
 from service.adapters.sql.session import Database
+from service.engine import PositionFix
 from service.positioning import distance_to_rssi
+from service.runtime import HistoryWriter
 
 CAR = "02:00:00:00:0c:a1"
 POINT = (8.0, -4.0)
@@ -187,3 +191,43 @@ def test_history_older_than_the_retention_is_pruned(database_url: str) -> None:
             assert time.monotonic() < deadline, stamps
             time.sleep(0.1)
         assert stamps == [now - 60.0, now]
+
+
+def test_rows_the_database_refuses_are_dropped_not_retried_forever(database_url: str) -> None:
+    """A fix row the database will never take (here a null MAC against NOT NULL) costs
+    only itself: the good rows of its batch are written, it is counted as refused."""
+
+    def fix(mac: object, ts: float) -> PositionFix:
+        return PositionFix(
+            mac,
+            ts,
+            int(ts),
+            "patent",
+            "main",
+            "main-0",
+            1,
+            "k1_no_history",  # type: ignore[arg-type]
+            None,
+            None,
+            None,
+            None,
+            {},
+            2.5,
+            -40.0,
+        )
+
+    async def scenario() -> tuple[int, int, int, int]:
+        database = Database(database_url)
+        try:
+            await upgrade(database)
+            writer = HistoryWriter(database, capacity=100, batch_size=10, flush_s=0.1)
+            writer([fix(CAR, 1.0), fix(None, 2.0), fix(CAR, 3.0)])
+            assert await writer.flush_once()
+            async with database.sessions() as session:
+                stored = await repository.track(session, CAR, None, None, 10)
+            return writer.written, writer.refused, writer.buffered, len(stored)
+        finally:
+            await database.dispose()
+
+    assert history_row(fix(CAR, 1.0))["mac"] == CAR
+    assert asyncio.run(scenario()) == (2, 1, 0, 2)

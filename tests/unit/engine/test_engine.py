@@ -337,10 +337,48 @@ def test_sequence_tracker_gaps_recovery_duplicates() -> None:
     # A new boot starts again at 0; the old boot is still known.
     assert tracker.check("R-0", 2, 0) is SeqVerdict.NEW
     assert tracker.check("R-0", 1, 2) is SeqVerdict.RECOVERED
-    # A third boot evicts the oldest; batches of an evicted boot are too old to tell.
     assert tracker.check("R-0", 3, 5) is SeqVerdict.NEW  # joined late: 0-4 missing
     assert tracker.gaps == 7
-    assert tracker.check("R-0", 1, 50) is SeqVerdict.DUPLICATE
     # Missing seqs beyond the horizon are forgotten.
     assert tracker.check("R-0", 3, 500) is SeqVerdict.NEW
-    assert tracker.outstanding == 100
+    assert tracker.outstanding == 100  # boot 3 keeps its last 100 missing; 1 and 2 miss none
+
+
+def test_a_boot_with_a_smaller_id_is_a_new_run_not_a_duplicate() -> None:
+    """An agent restarted after its clock was set back has a smaller boot id: it is a new
+    run. Boots are forgotten least recently seen first, never by their number."""
+    tracker = SequenceTracker(boots_per_ap=2)
+    assert tracker.check("R-0", 2_000, 0) is SeqVerdict.NEW
+    assert tracker.check("R-0", 1_000, 0) is SeqVerdict.NEW  # clock set back
+    assert tracker.check("R-0", 1_000, 1) is SeqVerdict.NEW
+    assert tracker.check("R-0", 2_000, 0) is SeqVerdict.DUPLICATE  # still remembered
+    assert tracker.check("R-0", 3_000, 0) is SeqVerdict.NEW  # forgets 1_000 (seen less lately)
+    assert tracker.check("R-0", 2_000, 1) is SeqVerdict.NEW
+    assert tracker.check("R-0", 1_000, 2) is SeqVerdict.NEW  # forgotten: taken as a new run
+    assert tracker.duplicates == 1
+
+
+def test_a_window_heard_only_outside_every_subgrid_gives_no_fix_and_spoils_nothing() -> None:
+    """An AP registered but in no subgrid yet (a layout being built) hears vehicle 2 only;
+    vehicle 1 in the same window still gets its k = 4 fix."""
+    lonely = APInfo("X-0", "0a:00:00:00:09:00", "main", 60.0, 5.0)
+    engine = Engine(Registry.validated([ROAD], [*APS, lonely], SUBGRIDS))
+    hear(engine, (7.0, 4.0), 10.1, ["R-0", "R-1", "L-1", "L-0"])
+    assert engine.observe("X-0", "02:00:00:00:00:02", -60.0, 10.2) is None
+    (fix,) = engine.advance(11.6)
+    assert (fix.mac, fix.case) == (CAR, "k4")
+    assert engine.stats.windows_unplaced == 1
+    assert engine.stats.windows_closed == 2
+
+
+def test_aps_of_roads_the_engine_does_not_position_are_never_vehicles() -> None:
+    """A centre owning one road hears a neighbouring road's AP: its frames are dropped
+    (other_road_ap), not positioned as a vehicle."""
+    foreign = "0a:00:00:00:20:04"
+    engine = Engine(REGISTRY)
+    engine.set_registry(REGISTRY, other_ap_macs=[foreign])
+    for ap_id in ("R-0", "R-1", "L-1", "L-0"):
+        assert engine.observe(ap_id, foreign, -60.0, 10.1) == "other_road_ap"
+    assert engine.is_ap_mac(foreign)
+    assert engine.advance(11.6) == []
+    assert engine.stats.rejected == {"other_road_ap": 4}

@@ -152,6 +152,11 @@ def test_not_owned_roads(make_centre: type[Centre]) -> None:
     assert centre.ingest_batch(batch(ap_id="L-0")).batch_cause is None
     assert [r.road_id for r in centre.engine.registry.roads] == ["main"]
     assert centre.lambda_of("main-0") == 2.5
+    # The side road's AP heard by an owned AP is an AP probing, not a vehicle to position.
+    report = centre.ingest_batch(batch(ap_id="L-0", seq=1, obs=[obs(mac="0a:00:00:00:01:00")]))
+    assert report.rejected == {"other_road_ap": 1}
+    centre.advance(NOW + 10.0)
+    assert centre.latest == {}
 
 
 def test_rejects_are_logged_once_a_minute_per_cause(
@@ -231,3 +236,21 @@ def test_tracking_puts_the_trackers_estimate_on_every_fix(make_centre: type[Cent
     assert fix.filtered is not None
     assert fix_to_dict(fix)["filtered"]["predicted"] is False
     assert centre.engine.track_count("tracker") == 1
+
+
+def test_a_silent_window_keeps_the_last_fix_and_updates_its_prediction(
+    make_centre: type[Centre],
+) -> None:
+    """With tracking, a window nobody heard gives a 'predicted' fix (x, y null): it goes to
+    the listeners, but /v1/vehicles keeps the last real fix, with the newer prediction."""
+    centre = make_centre(tracking=True)
+    for ap_id, corner in CORNERS.items():
+        rssi = distance_to_rssi(math.dist(corner, (5.0, -5.0)), -40.0, 2.5)
+        centre.ingest_batch(batch(ap_id=ap_id, obs=[obs(rssi=rssi)]))
+    (heard,) = centre.advance(NOW + 2.0)
+    silent = centre.advance(NOW + 4.0)
+    assert [f.case for f in silent] == ["predicted", "predicted"]
+    assert all(f.x is None and f.filtered is not None and f.filtered.predicted for f in silent)
+    latest = centre.latest[CAR]
+    assert (latest.case, latest.ts, latest.x) == ("k4", heard.ts, heard.x)
+    assert latest.filtered == silent[-1].filtered
