@@ -28,6 +28,7 @@ from ap_agent.sources.base import (
     ProbeHandler,
     Source,
     SourceError,
+    hears_road_probes,
     open_source,
 )
 
@@ -216,7 +217,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from ap_agent.zenoh_config import describe_zenoh_error
 
     try:
-        publisher = Publisher(settings, probe_handler=probe_handler)
+        publisher = Publisher(
+            settings, probe_handler=probe_handler, road_probes=hears_road_probes(source)
+        )
     except (zenoh.ZError, ValueError) as exc:
         return _fail(f"zenoh configuration: {describe_zenoh_error(exc)}", EXIT_USAGE)
     return run(source, publisher)

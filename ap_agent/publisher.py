@@ -43,6 +43,7 @@ from ap_agent.wire import (
     RSSI_MIN_DBM,
     Observation,
     ObservationBatch,
+    ap_id_from_key,
     encode_batch,
     liveliness_key,
     normalise_mac,
@@ -62,6 +63,10 @@ BAD_MAC: Final = "bad_mac"
 _CANONICAL_MAC: Final = re.compile(r"[0-9a-f]{2}(?::[0-9a-f]{2}){5}")
 """The form sources normally give (the parser's); anything else goes through the wire's
 ``normalise_mac``."""
+
+ROAD_PROBES_WAITING: Final = 256
+"""Road-wide probe requests that may wait: a calibration round names each subgrid's peers,
+every AP of a long road at once."""
 
 Heard = tuple[str, float, float]
 """One accepted observation: ``(mac, rssi dBm, ts seconds since the epoch)``."""
@@ -267,20 +272,27 @@ class _ProbeWorker:
     """
 
     def __init__(
-        self, ap_id: str, handler: ProbeHandler | None, count: Callable[[str], None]
+        self,
+        ap_id: str,
+        handler: ProbeHandler | None,
+        count: Callable[[str], None],
+        waiting: int = 1,
     ) -> None:
-        """``count(name)`` bumps one of the publisher's counters (thread-safe)."""
+        """``count(name)`` bumps one of the publisher's counters (thread-safe); at most
+        ``waiting`` requests wait while one runs."""
         self._ap_id = ap_id
         self._handler = handler
         self._count = count
-        self._queue: queue.Queue[tuple[ProbeRequest, Any]] = queue.Queue(maxsize=1)
+        self._queue: queue.Queue[tuple[ProbeRequest, Any]] = queue.Queue(maxsize=waiting)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rssi-agent-probe", daemon=True)
         self._thread.start()
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        """Zenoh callback for ``put`` on the probe key: queue it, never block."""
-        self._submit(ProbeRequest(self._ap_id, sample.payload.to_bytes()), None)
+        """Zenoh callback for ``put`` on a probe key: queue it, never block. The request
+        names the AP of the key (this one, or with road-wide probes any of the road)."""
+        ap_id = ap_id_from_key(str(sample.key_expr))
+        self._submit(ProbeRequest(ap_id, sample.payload.to_bytes()), None)
 
     def on_query(self, query: zenoh.Query) -> None:
         """Zenoh callback for ``get`` on the probe key: queue it, reply when done."""
@@ -362,10 +374,14 @@ class Publisher:
         settings: AgentSettings,
         *,
         probe_handler: ProbeHandler | None = None,
+        road_probes: bool = False,
         boot: int | None = None,
         wall_clock: Callable[[], float] = time.time,
     ) -> None:
         """``probe_handler`` answers ``rssi/v1/probe/{ap_id}`` (None: refuse them);
+        ``road_probes``: it also takes the ``put`` requests of every other AP (a simulated
+        AP scheduling its neighbours' rounds in its own world; they are quick, so up to
+        :data:`ROAD_PROBES_WAITING` may wait);
         ``boot``: this run's id, ns since the epoch (default: now);
         ``wall_clock``: seconds since the epoch, for ``sent_at``."""
         self.settings = settings
@@ -376,6 +392,7 @@ class Publisher:
             on_ready=self._wake_up,
         )
         self._probe_handler = probe_handler
+        self._road_probes = road_probes
         self._wall_clock = wall_clock
         self._config = zenoh_config(settings)
         self._counts: Counter[str] = Counter()
@@ -483,7 +500,12 @@ class Publisher:
                         next_open = now + retry
                         retry = min(retry * 2, settings.retry_max)
                     else:
-                        probes = _ProbeWorker(settings.ap_id, self._probe_handler, self._count)
+                        probes = _ProbeWorker(
+                            settings.ap_id,
+                            self._probe_handler,
+                            self._count,
+                            ROAD_PROBES_WAITING if self._road_probes else 1,
+                        )
                         declared = self._declare(session, probes)
                 if session is not None and declared is not None and self._link_up(session):
                     self._send_pending(session, declared.publisher)
@@ -536,10 +558,11 @@ class Publisher:
         )
         token = session.liveliness().declare_token(liveliness_key(settings.ap_id, settings.prefix))
         key = probe_key(settings.ap_id, settings.prefix)
+        puts = probe_key("*", settings.prefix) if self._road_probes else key
         return _Declared(
             publisher,
             token,
-            session.declare_subscriber(key, probes.on_sample),
+            session.declare_subscriber(puts, probes.on_sample),
             session.declare_queryable(key, probes.on_query),
         )
 

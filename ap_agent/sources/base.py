@@ -118,6 +118,13 @@ class ProbeCapable(Protocol):
     def probe(self, request: ProbeRequest) -> ProbeResult: ...
 
 
+def hears_road_probes(source: object) -> bool:
+    """Whether ``source`` wants the probe requests of every AP of its road, not only its
+    own: a simulated AP in a process of its own hears a neighbour's calibration round
+    only if its own world schedules that round too (``hears_road_probes = True``)."""
+    return bool(getattr(source, "hears_road_probes", False))
+
+
 class CommandProbe:
     """Answers a probe request by running an operator-configured command.
 

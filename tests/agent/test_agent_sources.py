@@ -47,13 +47,16 @@ def test_speed_one_follows_capture_time() -> None:
     started = time.monotonic()
     source.run(sink(), threading.Event())
     elapsed = time.monotonic() - started
-    assert span / 8 - 0.01 <= elapsed <= span / 8 + 0.3
+    # Pacing is what the lower bound checks; the upper one only tells it from speed 1
+    # (3.44 s) with room for a loaded machine.
+    assert span / 8 - 0.01 <= elapsed <= span / 8 + 2.0
 
 
 def test_speed_zero_replays_flat_out() -> None:
     started = time.monotonic()
     PcapSource(BIG, speed=0).run(sink(), threading.Event())
-    assert time.monotonic() - started < 1.0  # 8,375 frames; about 0.03 s here
+    # 8,375 frames captured over a day: about 0.03 s here, paced it would take that day.
+    assert time.monotonic() - started < 5.0
 
 
 def test_stop_interrupts_a_paced_replay() -> None:

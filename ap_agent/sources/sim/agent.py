@@ -11,12 +11,12 @@ the same period therefore agree; ``sim:default@1765540000`` pins the start expli
 (for agents started at different times, or for a replay of a known run).
 
 Probe commands. :meth:`SimulatedSource.probe` makes the AP named in the request transmit
-a calibration round now. The frames of a round are heard by the *other* APs, so in a
-process that simulates one AP they only matter if that agent is also told about its
-neighbours' rounds: a request naming another AP of the road schedules that AP's round in
-this agent's world, so that this AP hears it. (In one process several simulated APs can
-share one :class:`~ap_agent.sources.simulator.RoadSimulator` instead.) Between rounds
-the APs' periodic calibration frames (``probes.ap_rate_hz``) keep flowing regardless.
+a calibration round now. The frames of a round are heard by the *other* APs, so a process
+that simulates one AP must know of its neighbours' rounds too: the source says
+``hears_road_probes``, and the agent then hands it the probe requests of every AP of the
+road (``rssi/v1/probe/*``); each schedules the named AP's round in its own world, and this
+AP hears it as it would on a real road. Between rounds the APs' periodic calibration
+frames (``probes.ap_rate_hz``) keep flowing regardless.
 """
 
 from __future__ import annotations
@@ -60,7 +60,14 @@ def parse_argument(argument: str) -> tuple[str, float | None]:
 
 
 class SimulatedSource:
-    """One AP of a simulated road, fed in real time (``clock`` returns epoch seconds)."""
+    """One AP of a simulated road, fed in real time (``clock`` returns epoch seconds).
+
+    ``hears_road_probes``: the agent hands it the probe requests of every AP of the road
+    (``rssi/v1/probe/*``), so that this AP's world holds its neighbours' rounds and this
+    AP hears them, as it would on a real road.
+    """
+
+    hears_road_probes = True
 
     def __init__(
         self,
