@@ -14,6 +14,7 @@ import re
 from dataclasses import dataclass
 
 from ap_agent.wire import is_valid_ap_id
+from service.adapters.http.models import MAX_COORDINATE_M
 from service.positioning import regular_lines
 
 _PLACEHOLDER = re.compile(r"\{(road|line|n)(?::0(\d{1,2})d)?\}")
@@ -104,6 +105,12 @@ def plan_layout(
     if count > 0x10000:
         raise ValueError(f"count: at most 65536 APs per line fit the MAC scheme, got {count}")
     lines = regular_lines(origin, math.radians(heading_deg), spacing_m, count, width_m)
+    far = max(max(abs(x), abs(y)) for x, y in (*lines.line_ab, *lines.line_dc))
+    if far > MAX_COORDINATE_M:
+        raise ValueError(
+            f"count: {count} APs {spacing_m:g} m apart reach {far:.4g} m from the site "
+            f"origin, beyond the ±{MAX_COORDINATE_M:g} m every AP must stay within"
+        )
     prefix = mac_prefix or default_mac_prefix(road_id)
     aps: list[PlannedAP] = []
     ids: list[list[str]] = []

@@ -28,9 +28,16 @@ Mac = Annotated[
         description="MAC address, served in lower-case colon form.", examples=["0a:1b:9e:4c:00:03"]
     ),
 ]
+MAX_COORDINATE_M = 1.0e7
+"""Largest site-frame coordinate magnitude accepted for a road or an AP (m)."""
 Coordinate = Annotated[
     float,
-    Field(ge=-1.0e7, le=1.0e7, allow_inf_nan=False, description="Site-frame coordinate (m)."),
+    Field(
+        ge=-MAX_COORDINATE_M,
+        le=MAX_COORDINATE_M,
+        allow_inf_nan=False,
+        description="Site-frame coordinate (m).",
+    ),
 ]
 Heading = Annotated[
     float,

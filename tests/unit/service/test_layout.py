@@ -68,6 +68,7 @@ def test_layout_is_a_valid_registry_in_patent_order() -> None:
         ({"ap_id_template": "AP"}, "ap_id_template"),
         ({"subgrid_id_template": "S"}, "subgrid_id_template"),
         ({"count": 70_000}, "count"),
+        ({"count": 10_000, "spacing_m": 10_000.0}, "reach 9.999e.07 m from the site origin"),
     ],
 )
 def test_bad_layouts_say_why(changes: dict[str, object], message: str) -> None:
