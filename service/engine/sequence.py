@@ -5,6 +5,10 @@ is a duplicate (a re-delivery, or history replayed to a restarted subscriber); a
 forward leaves a gap that a later recovery may fill. Memory is bounded: per AP only the
 ``boots_per_ap`` most recently seen boots, and per boot only the last ``horizon`` sequence
 numbers, are kept.
+
+The numbering is trusted: a batch with a forged huge ``seq`` would make the real ones of
+its boot look like duplicates. Only authenticated agents may publish observations (zenoh
+access control, the HTTP write token), which is where that is stopped.
 """
 
 from __future__ import annotations
