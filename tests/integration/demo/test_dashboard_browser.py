@@ -90,14 +90,13 @@ def test_the_dashboard_of_a_running_demo_shows_vehicles_moving_and_a_selection(
                 page.goto(url)
 
                 # Vehicles appear ...
-                page.wait_for_function(
-                    f"document.querySelectorAll('{MARKER}').length >= 5", timeout=30_000
-                )
+                # Locator waits, not wait_for_function: the page's CSP (script-src 'self')
+                # forbids the eval that a string predicate needs while it polls.
+                page.locator(MARKER).nth(4).wait_for(state="attached", timeout=30_000)
                 page.locator('[data-testid="connection-status"]').wait_for(timeout=10_000)
                 # ... with the demo's truth beside them ...
-                page.wait_for_function(
-                    "document.querySelectorAll('[data-testid=\"truth-marker\"]').length >= 5",
-                    timeout=15_000,
+                page.locator('[data-testid="truth-marker"]').nth(4).wait_for(
+                    state="attached", timeout=15_000
                 )
                 assert page.get_attribute('[data-testid="truth-status"]', "data-state") == (
                     "connected"
@@ -123,9 +122,8 @@ def test_the_dashboard_of_a_running_demo_shows_vehicles_moving_and_a_selection(
                     if selected:
                         break
                 assert selected, "clicking a vehicle selected nothing"
-                page.wait_for_function(
-                    "document.querySelectorAll('[data-testid=\"range-circle\"]').length >= 1",
-                    timeout=15_000,
+                page.locator('[data-testid="range-circle"]').first.wait_for(
+                    state="attached", timeout=15_000
                 )
                 panel = page.locator('[data-testid="selected-vehicle"]')
                 assert panel.is_visible()
