@@ -49,11 +49,19 @@ def _register(client: httpx.Client) -> None:
     assert client.post("/v1/subgrids", json=subgrid).status_code == 201
 
 
-def _hear_car(client: httpx.Client, seconds: float) -> None:
-    """The four APs hear the car at POINT every 0.25 s, posted at once."""
+def _hear_car(client: httpx.Client, seconds: float, window_s: float) -> None:
+    """The four APs hear the car at POINT every 0.25 s, posted at once.
+
+    A round starts only in the first 70 % of a positioning window, so that none straddles a
+    window boundary: otherwise the last window may hold only the tail of the last round and
+    close with fewer than four APs (seen on a loaded CI machine: k3_s0 instead of k4).
+    """
     seq = int(time.time() * 10)
     end = time.time() + seconds
     while time.time() < end:
+        into_window = (time.time() / window_s) % 1.0
+        if into_window > 0.7:
+            time.sleep((1.0 - into_window) * window_s + 0.01)
         for ap_id, corner in CORNERS.items():
             rssi = distance_to_rssi(math.dist(corner, POINT), -40.0, 2.5)
             seq += 1
@@ -121,7 +129,7 @@ def test_positioning_goes_on_while_history_waits_for_the_database(database_url: 
         _register(client)
         with _database_locked(database_url):
             start = time.time()
-            _hear_car(client, 3.5)
+            _hear_car(client, 3.5, settings.window_s)
             time.sleep(settings.window_s + settings.grace_s + 0.2)
             # Positioning went on: the live fix is fresh and in place.
             live = client.get("/v1/vehicles").json()["vehicles"]
