@@ -247,6 +247,7 @@ def run(args: argparse.Namespace) -> int:
         "--grace-s", str(args.grace),
         "--registry-refresh-s", "0",
         "--log-level", "warning",
+        *args.centre_arg,
     ]  # fmt: skip
     centre = subprocess.Popen(command, stdout=centre_log, stderr=subprocess.STDOUT, env=env)
     publishers: list[subprocess.Popen[bytes]] = []
@@ -388,6 +389,11 @@ def run(args: argparse.Namespace) -> int:
         f"in all (engine emitted {total(final, 'rssi_fixes_total'):,.0f})"
     )
     print("drops: " + ", ".join(f"{k} {v:,.0f}" for k, v in drops.items()))
+    print(
+        "windows drafted ahead of their close: "
+        f"used {final.get('rssi_window_drafts_total{outcome=used}', 0):,.0f}, "
+        f"stale {final.get('rssi_window_drafts_total{outcome=stale}', 0):,.0f}"
+    )
     if rejected:
         print("rejected by cause: " + ", ".join(f"{k} {v:,.0f}" for k, v in rejected.items()))
     print(
@@ -420,6 +426,13 @@ def main() -> int:
     parser.add_argument("--per-subgrid", type=int, default=20, help="vehicles per subgrid")
     parser.add_argument("--publishers", type=int, default=1, help="publisher processes")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--centre-arg",
+        action="append",
+        default=[],
+        help="one more argument for rssi-centre serve (repeat: --centre-arg=--history-flush-s "
+        "--centre-arg=1)",
+    )
     parser.add_argument(
         "--profile", type=Path, help="sample the centre with py-spy while measuring (raw output)"
     )

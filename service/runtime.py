@@ -11,7 +11,8 @@
   each capture time against the clock, feeds the engine, and counts every reject by cause;
 * the advance loop, closing due windows every ``advance_interval_s`` and handing each batch
   of fixes to the fix listeners (:meth:`Centre.add_fix_listener`): the history writer,
-  the WebSocket hub and the zenoh publisher;
+  the WebSocket hub and the zenoh publisher; between deadlines it drafts the next window's
+  fixes (:meth:`~service.engine.Engine.prepare`), so a deadline costs little beyond output;
 * the calibration timer, persisting every attempt and each accepted λ and telling the
   calibration listeners (:meth:`Centre.add_calibration_listener`: the zenoh bus sends
   the next round's probe commands);
@@ -73,6 +74,9 @@ PREDICTED = "predicted"
 _MAX_REPORT_ERRORS = 20
 _MAX_PENDING_CALIBRATIONS = 10_000
 _LOG_INTERVAL_S = 60.0
+_DRAFTS_PER_TICK = 200
+"""Windows drafted per advance tick: about 10 ms of the loop at 50 µs a window, so ingest
+and requests keep flowing; a grace half of 0.25 s at 10 ms ticks drafts about 5,000."""
 
 
 class FixListener(Protocol):
@@ -673,6 +677,9 @@ class Centre:
             now = self.clock()
             try:
                 self.advance(now)
+                # Draft the next window during its grace period, a slice per tick, so that
+                # at its deadline only the output is left to do (Engine.prepare).
+                self.engine.prepare(self.clock(), limit=_DRAFTS_PER_TICK)
             except Exception:
                 errors.warning("advance", now, "closing windows failed", exc_info=True)
             await asyncio.sleep(interval)

@@ -86,6 +86,15 @@ class CentreCollector(Collector):
         windows = CounterMetricFamily("rssi_windows_closed", "Vehicle windows closed.")
         windows.add_metric([], engine.windows_closed)
         yield windows
+        drafts = CounterMetricFamily(
+            "rssi_window_drafts",
+            "Windows drafted ahead of their close, by outcome: used as drafted, or stale "
+            "(recomputed at the close: a sample arrived, or λ or the registry changed).",
+            labels=["outcome"],
+        )
+        for outcome in ("used", "stale"):
+            drafts.add_metric([outcome], engine.drafts[outcome])
+        yield drafts
         open_windows = GaugeMetricFamily("rssi_open_windows", "Vehicle windows open now.")
         open_windows.add_metric([], centre.engine.open_windows)
         yield open_windows

@@ -7,7 +7,9 @@ with the real clock, the evaluation with simulated time, in exactly the same way
   go to the calibration store, vehicle samples into their window);
 * :meth:`Engine.advance` with the current time closes every window whose end plus the
   grace period has passed and returns its fixes;
-* :meth:`Engine.calibrate_due` with the current time recalibrates every subgrid due.
+* :meth:`Engine.calibrate_due` with the current time recalibrates every subgrid due;
+* optionally, :meth:`Engine.prepare` during the grace period drafts the fixes of the next
+  window to close, so that closing it at its deadline costs little (see there).
 
 Windows (ALGORITHM.md, "Which subgrid, which moment"): per vehicle MAC, by the AP's capture
 time, ``index = floor(ts / window_s)``; a window closes when the clock passes
@@ -186,12 +188,34 @@ class CalibrationAttempt:
 
 
 @dataclass(slots=True)
+class _Draft:
+    """A window's result computed ahead of its close by :meth:`Engine.prepare`.
+
+    Valid while nothing it was computed from has changed: the window's sample count, the
+    registry (``epoch``), the λ of every subgrid state it ranged with, and the vehicle's
+    tracks (which only the close of an earlier window or pruning change: the draft is
+    only made for the lowest open window, and pruning discards the drafts of the tracks
+    it forgets).
+    """
+
+    count: int
+    epoch: int
+    lams: tuple[tuple[_SubgridState, float], ...]
+    ts: float
+    filtered: dict[str, tuple[float, int]] | None
+    """Per AP heard, its filtered RSSI (dBm) and sample count; ``None``: unplaced."""
+    means: dict[str, float]
+    fixes: dict[Method, PositionFix]
+
+
+@dataclass(slots=True)
 class _Window:
     """Samples of one MAC in one window: per AP its RSSI list; capture-time sum and count."""
 
     rssi: dict[str, list[float]] = field(default_factory=dict)
     ts_sum: float = 0.0
     count: int = 0
+    draft: _Draft | None = None
 
 
 @dataclass(slots=True)
@@ -223,6 +247,10 @@ class EngineStats:
     windows_closed: int = 0
     windows_unplaced: int = 0
     """Closed windows heard only by APs that belong to no subgrid: no fix."""
+    drafts: Counter[str] = field(default_factory=Counter)
+    """Windows drafted ahead by :meth:`Engine.prepare`, by outcome at their close: ``used``
+    or ``stale`` (recomputed: a sample arrived, λ or the registry changed after the draft).
+    """
     fixes: Counter[str] = field(default_factory=Counter)
     """Per ``method:case``."""
     tracks_forgotten: int = 0
@@ -267,6 +295,8 @@ class Engine:
         self._last_prune = -math.inf
         self._samples: dict[tuple[str, str], deque[tuple[float, float]]] = {}
         self._subgrids: dict[str, _SubgridState] = {}
+        self._epoch = 0
+        """Bumped by every registry change: drafts made before it are stale."""
         self.registry = registry
         self.set_registry(registry)
 
@@ -284,6 +314,7 @@ class Engine:
         if not registry.geometry and registry.subgrids:
             registry = Registry.validated(registry.roads, registry.aps, registry.subgrids)
         self.registry = registry
+        self._epoch += 1
         self._roads: dict[str, RoadInfo] = {r.road_id: r for r in registry.roads}
         self._aps: dict[str, APInfo] = {a.ap_id: a for a in registry.aps}
         # AP MAC → its id here, or None for an AP on a road this engine does not position.
@@ -445,36 +476,103 @@ class Engine:
             self._prune(now)
         return fixes
 
+    def prepare(self, now: float, limit: int | None = None) -> int:
+        """Draft the fixes of the next window to close, ahead of its deadline.
+
+        Closing a window costs the Gaussian filter, the subgrid choice, the ranging and the
+        fusion of every vehicle heard in it, all at the deadline, so the last fix of a busy
+        window waits for every other one. During the second half of the grace period
+        (``now ≥ (index + 1)·window_s + grace_s / 2``, when the agents' batches of that
+        window have normally arrived) this computes each vehicle's result of the lowest
+        open window ahead, without changing any state; :meth:`advance` then uses a draft
+        as it is when nothing it came from has changed (see ``_Draft``) and recomputes it
+        otherwise, so the fixes are exactly those of a close without drafts. A window is
+        drafted once: a sample arriving after its draft costs one recomputation at close.
+
+        Drafts at most ``limit`` windows per call (``None``: all), so that a caller on an
+        event loop can spread the work; returns how many it drafted. Tracking's own step
+        (the particle filter) stays at the close.
+        """
+        heap = self._open_heap
+        if not heap:
+            return 0
+        index = heap[0]
+        w, g = self.settings.window_s, self.settings.grace_s
+        # Every earlier window must be closed (samples for them late): their close would
+        # change the tracks a draft reads.
+        if index - 1 > self._closed_through or now < (index + 1) * w + g / 2.0:
+            return 0
+        drafted = 0
+        for mac, window in self._open[index].items():
+            if window.draft is not None:
+                continue
+            window.draft = self._draft(index, mac, window)
+            drafted += 1
+            if limit is not None and drafted >= limit:
+                break
+        return drafted
+
+    def _draft(self, index: int, mac: str, window: _Window) -> _Draft:
+        """A window's result from its samples and the current state; changes no state."""
+        filtered: dict[str, tuple[float, int]] = {}
+        means: dict[str, float] = {}
+        ts = window.ts_sum / window.count
+        if not any(ap_id in self._subgrids_of_ap for ap_id in window.rssi):
+            # Heard by APs of no subgrid (registered, not yet in one): nothing to fuse.
+            return _Draft(window.count, self._epoch, (), ts, None, means, {})
+        bounds = self.settings.filter_bounds
+        for ap_id, samples in window.rssi.items():
+            value = gaussian_filter(samples, bounds)
+            assert value is not None  # every AP in the window has a sample
+            filtered[ap_id] = (value, len(samples))
+            means[ap_id] = math.fsum(samples) / len(samples)
+        fixes: dict[Method, PositionFix] = {}
+        lams: list[tuple[_SubgridState, float]] = []
+        for m in self.methods:
+            if m is not Method.TRACKER:
+                fix, state = self._resolve(m, mac, index, ts, filtered)
+                fixes[m] = fix
+                lams.append((state, state.lam))
+        return _Draft(window.count, self._epoch, tuple(lams), ts, filtered, means, fixes)
+
+    def _draft_valid(self, draft: _Draft, window: _Window) -> bool:
+        if draft.count != window.count or draft.epoch != self._epoch:
+            return False
+        return all(state.lam == lam for state, lam in draft.lams)
+
+    def _commit(self, mac: str, draft: _Draft) -> None:
+        """Apply a window's result to the vehicle's tracks (what ``_draft`` left out)."""
+        for method, fix in draft.fixes.items():
+            tracks = self._tracks[method]
+            track = tracks.get(mac)
+            if track is None:
+                track = tracks[mac] = _Track(last_seen=fix.ts)
+            track.last_seen = max(track.last_seen, fix.ts)
+            if fix.x is not None and fix.y is not None:
+                self._update_track(track, (fix.x, fix.y), fix.ts, fix.subgrid_id)
+
     def _close_index(self, index: int, windows: dict[str, _Window]) -> list[PositionFix]:
         """Fixes of every vehicle heard in window ``index``, then, with tracking, the
         predictions for alive vehicles that no AP heard in it."""
-        bounds = self.settings.filter_bounds
         closed: list[tuple[str, float, dict[str, tuple[float, int]], dict[str, float]]] = []
-        subgrids_of_ap = self._subgrids_of_ap
+        per_mac: list[dict[Method, PositionFix]] = []
+        drafts = self.stats.drafts
         for mac in sorted(windows):
             window = windows[mac]
             self.stats.windows_closed += 1
-            if not any(ap_id in subgrids_of_ap for ap_id in window.rssi):
-                # Heard by APs of no subgrid (registered, not yet in one): nothing to fuse.
+            draft = window.draft
+            if draft is not None and self._draft_valid(draft, window):
+                drafts["used"] += 1
+            else:
+                if draft is not None:
+                    drafts["stale"] += 1
+                draft = self._draft(index, mac, window)
+            if draft.filtered is None:
                 self.stats.windows_unplaced += 1
                 continue
-            filtered: dict[str, tuple[float, int]] = {}
-            means: dict[str, float] = {}
-            for ap_id, samples in window.rssi.items():
-                value = gaussian_filter(samples, bounds)
-                assert value is not None  # every AP in the window has a sample
-                filtered[ap_id] = (value, len(samples))
-                means[ap_id] = math.fsum(samples) / len(samples)
-            closed.append((mac, window.ts_sum / window.count, filtered, means))
-        per_mac: list[dict[Method, PositionFix]] = []
-        for mac, ts, filtered, _means in closed:
-            per_mac.append(
-                {
-                    m: self._resolve(m, mac, index, ts, filtered)
-                    for m in self.methods
-                    if m is not Method.TRACKER
-                }
-            )
+            self._commit(mac, draft)
+            closed.append((mac, draft.ts, draft.filtered, draft.means))
+            per_mac.append(draft.fixes)
         out: list[PositionFix] = []
         if self._trackers is None:
             for fixes in per_mac:
@@ -632,12 +730,10 @@ class Engine:
         index: int,
         ts: float,
         filtered: dict[str, tuple[float, int]],
-    ) -> PositionFix:
-        tracks = self._tracks[method]
-        track = tracks.get(mac)
-        if track is None:
-            track = tracks[mac] = _Track(last_seen=ts)
-        track.last_seen = max(track.last_seen, ts)
+    ) -> tuple[PositionFix, _SubgridState]:
+        """One method's fix of one window and the subgrid state it ranged with; reads the
+        vehicle's track, changes nothing (``_commit`` applies the fix to the track)."""
+        track = self._tracks[method].get(mac, _NO_TRACK)
         state, labels = self._choose(filtered, track.subgrid_id)
         info = state.info
         lam = info.lambda0 if method.fixed else state.lam
@@ -677,8 +773,7 @@ class Engine:
         if fix.position is not None:
             x, y = fix.position
             s, t = self._roads[info.road_id].to_road(x, y)
-            self._update_track(track, fix.position, ts, info.subgrid_id)
-        return PositionFix(
+        position_fix = PositionFix(
             mac=mac,
             ts=ts,
             window=index,
@@ -696,6 +791,7 @@ class Engine:
             a_dbm=info.a_dbm,
             unclamped=fix.unclamped,
         )
+        return position_fix, state
 
     def _update_track(
         self, track: _Track, position: tuple[float, float], ts: float, subgrid_id: str
@@ -714,10 +810,15 @@ class Engine:
     def _prune(self, now: float) -> None:
         self._last_prune = now
         horizon = now - self.settings.track_idle_s
+        drafted = self._open[self._open_heap[0]] if self._open_heap else {}
         for tracks in self._tracks.values():
             stale = [mac for mac, track in tracks.items() if track.last_seen < horizon]
             for mac in stale:
                 del tracks[mac]
+                window = drafted.get(mac)
+                if window is not None and window.draft is not None:
+                    window.draft = None  # it was computed from the track just forgotten
+                    self.stats.drafts["stale"] += 1
             self.stats.tracks_forgotten += len(stale)
         if self._trackers is not None:
             self._trackers.prune(horizon)
@@ -814,6 +915,10 @@ class Engine:
             state.lam = result.lambda_in_force
         self.stats.calibrations["accepted" if result.accepted else "rejected"] += 1
         return CalibrationAttempt(subgrid_id, now, info.reference, peer_ids, result)
+
+
+_NO_TRACK = _Track(last_seen=-math.inf)
+"""What ``_resolve`` reads for a vehicle without a track yet (never written)."""
 
 
 def _merge(heap: list[int], closed: int, indices: Iterable[int]) -> Iterator[int]:
