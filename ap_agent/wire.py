@@ -12,8 +12,8 @@ batch: JSON, UTF-8, schema version 1.
 Both sides use this module: the agent builds :class:`ObservationBatch` and
 :func:`encode_batch`; the centre's zenoh subscriber and its ``POST /v1/observations`` both
 call :func:`decode_batch`, which checks the envelope as a whole and every observation on
-its own, so one bad observation costs only itself. Imports pydantic and the standard
-library only: an AP box never loads numpy, fastapi or sqlalchemy for it.
+its own, so one bad observation costs only itself. Imports pydantic, orjson and the
+standard library only: an AP box never loads numpy, fastapi or sqlalchemy for it.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Annotated, Any, Literal
 
+import orjson
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 SCHEMA_VERSION: Literal[1] = 1
@@ -309,9 +310,15 @@ def decode_raw_batch(payload: bytes | str | dict[str, Any]) -> RawBatch:
         raw: object = payload
     else:
         try:
-            raw = json.loads(payload)
-        except (UnicodeDecodeError, ValueError) as exc:
-            raise BatchRejectedError("bad_json", f"payload is not UTF-8 JSON: {exc}") from None
+            raw = orjson.loads(payload)  # a fifth of the stdlib's time on a batch
+        except orjson.JSONDecodeError:
+            # orjson reads strict RFC 8259 JSON only; the stdlib also reads what it refuses
+            # (NaN and Infinity, which Python's own encoder writes, a UTF-8 BOM): such a
+            # batch keeps its good observations and loses its bad ones to the checks below.
+            try:
+                raw = json.loads(payload)
+            except (UnicodeDecodeError, ValueError) as exc:
+                raise BatchRejectedError("bad_json", f"payload is not UTF-8 JSON: {exc}") from None
     ap_id, boot, seq, sent_at, items = _envelope(raw)
     good: list[tuple[str, float, float]] = []
     append = good.append

@@ -11,8 +11,10 @@ the same fields (:func:`history_row`) and gives them back unchanged (:func:`hist
 
 from __future__ import annotations
 
-import json
+import math
 from typing import Any
+
+import orjson
 
 from service.engine import PositionFix
 from service.positioning.tracking import TrackEstimate
@@ -66,8 +68,31 @@ def fix_to_dict(fix: PositionFix) -> dict[str, Any]:
 
 
 def fix_to_json(fix: PositionFix) -> bytes:
-    """The fix as compact UTF-8 JSON (the zenoh and WebSocket payload)."""
-    return json.dumps(fix_to_dict(fix), separators=(",", ":"), allow_nan=False).encode()
+    """The fix as compact UTF-8 JSON (the zenoh and WebSocket payload).
+
+    Raises ``ValueError`` when a number is not finite: JSON has no NaN or infinity (and
+    orjson, which writes a fix in a fifth of the stdlib's time, would write null).
+    """
+    if not _finite(fix):
+        raise ValueError(f"fix of {fix.mac} at {fix.ts!r} has a non-finite number")
+    return orjson.dumps(fix_to_dict(fix))
+
+
+def _finite(fix: PositionFix) -> bool:
+    total = fix.ts + fix.lam + fix.a_dbm
+    for value in (fix.x, fix.y, fix.s, fix.t):
+        if value is not None:
+            total += value
+    for reading in fix.aps.values():
+        total += reading.rssi_dbm + reading.distance_m
+    estimate = fix.filtered
+    if estimate is not None:
+        (xx, xy), (yx, yy) = estimate.cov
+        total += estimate.x + estimate.y + estimate.s + estimate.t + estimate.speed
+        total += estimate.heading + estimate.std_m + xx + xy + yx + yy
+    # NaN or an infinity anywhere makes the sum NaN or infinite; finite values that sum
+    # to an overflow would need magnitudes near 1e308, which no fix carries.
+    return math.isfinite(total)
 
 
 def history_row(fix: PositionFix) -> dict[str, Any]:

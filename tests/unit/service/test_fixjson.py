@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 from types import SimpleNamespace
+
+import pytest
 
 from service.adapters.fixjson import fix_to_dict, fix_to_json, history_fix, history_row
 from service.adapters.http.models import FixOut
@@ -94,3 +97,32 @@ def test_unresolved_fix_has_null_positions() -> None:
     data = fix_to_dict(unresolved)
     assert (data["x"], data["y"], data["s"], data["t"]) == (None, None, None, None)
     assert FixOut.model_validate(data).x is None
+
+
+ESTIMATE = TrackEstimate(3.5, -4.5, 3.5, -4.5, 2.0, 0.1, ((0.25, 0.01), (0.01, 0.36)), 0.55, False)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize(
+    "where", ["ts", "x", "t", "lam", "a_dbm", "aps", "filtered.speed", "filtered.cov"]
+)
+def test_a_non_finite_number_anywhere_is_refused(where: str, bad: float) -> None:
+    fix = replace(FIX, filtered=ESTIMATE)
+    if where == "aps":
+        fix = replace(fix, aps={**fix.aps, "D": APReading("R-0", -60.5, 1, bad)})
+    elif where == "filtered.speed":
+        fix = replace(fix, filtered=replace(ESTIMATE, speed=bad))
+    elif where == "filtered.cov":
+        fix = replace(fix, filtered=replace(ESTIMATE, cov=((0.25, bad), (0.01, 0.36))))
+    else:
+        fix = replace(fix, **{where: bad})
+    with pytest.raises(ValueError, match="non-finite"):
+        fix_to_json(fix)
+
+
+def test_the_json_text_reads_back_to_the_same_numbers() -> None:
+    fix = replace(FIX, x=1e-7, y=-123456789.123456, ts=1_800_000_000.123456, filtered=ESTIMATE)
+    assert json.loads(fix_to_json(fix)) == fix_to_dict(fix)
+    assert json.loads(fix_to_json(replace(FIX, x=None, y=None, s=None, t=None))) == fix_to_dict(
+        replace(FIX, x=None, y=None, s=None, t=None)
+    )

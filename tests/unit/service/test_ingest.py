@@ -122,6 +122,21 @@ def test_observation_rejects_keep_the_good_ones(make_centre: type[Centre]) -> No
     assert any("+6.0 s" in e for e in report.errors)
 
 
+def test_what_only_the_stdlib_reads_still_keeps_the_good_observations(
+    make_centre: type[Centre],
+) -> None:
+    # Python's encoder writes NaN and Infinity; the fast strict parser refuses them, the
+    # fallback reads them, and the checks refuse only those observations. A BOM is read too.
+    centre = make_centre()
+    payload = batch(obs=[obs(), obs(rssi=math.nan), obs(ts=math.inf), obs(-61.0)])
+    assert b"NaN" in payload
+    assert b"Infinity" in payload
+    report = centre.ingest_batch(payload)
+    assert (report.accepted, report.rejected) == (2, {"bad_rssi": 1, "bad_ts": 1})
+    report = centre.ingest_batch(b"\xef\xbb\xbf" + batch(seq=1, obs=[obs()]))
+    assert (report.accepted, report.rejected) == (1, {})
+
+
 def test_all_observations_bad_is_a_client_error(make_centre: type[Centre]) -> None:
     centre = make_centre()
     report = centre.ingest_batch(batch(obs=[obs(rssi=3.0)]))
