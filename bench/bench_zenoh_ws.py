@@ -199,13 +199,13 @@ def build_traffic(
 
 
 async def read_fixes(
-    url: str, window_s: float, grace_s: float, stop: asyncio.Event
-) -> tuple[list[tuple[float, float]], int]:
-    """Receive fixes until ``stop``: ``(deadline, latency)`` of each (s), and the count."""
+    url: str, window_s: float, grace_s: float, stop: asyncio.Event, counted: list[int]
+) -> list[tuple[float, float]]:
+    """Receive fixes until ``stop``: ``(deadline, latency)`` of each (s); ``counted[0]``
+    is kept at the number received so far."""
     import websockets.asyncio.client
 
     latencies: list[tuple[float, float]] = []
-    received = 0
     async with websockets.asyncio.client.connect(url, max_queue=None, max_size=None) as ws:
         while not stop.is_set():
             try:
@@ -213,11 +213,11 @@ async def read_fixes(
             except TimeoutError:
                 continue
             now = time.time()
-            received += 1
+            counted[0] += 1
             fix = json.loads(message)
             deadline = (math.floor(fix["ts"] / window_s) + 1) * window_s + grace_s
             latencies.append((deadline, now - deadline))
-    return latencies, received
+    return latencies
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -298,6 +298,7 @@ def run(args: argparse.Namespace) -> int:
                 assert process.stdout.readline().strip() == b"ready"
 
             stop = asyncio.Event()
+            counted = [0]
             results: dict[str, Any] = {}
 
             async def drive() -> None:
@@ -307,6 +308,7 @@ def run(args: argparse.Namespace) -> int:
                         args.window,
                         args.grace,
                         stop,
+                        counted,
                     )
                 )
                 await asyncio.sleep(args.warmup)
@@ -330,10 +332,18 @@ def run(args: argparse.Namespace) -> int:
                 results["health"] = (await asyncio.to_thread(client.get, "/v1/health")).json()
                 if profiler is not None:
                     await asyncio.to_thread(profiler.wait, 60)
-                # The fixes of windows due before t1 arrive shortly after it.
+                # The fixes of windows due before t1 arrive shortly after it. Then every fix
+                # the engine has emitted so far must reach the client (or be counted as a
+                # WebSocket drop): wait for them, 5 s at most.
                 await asyncio.sleep(1.0)
+                emitted = total(await asyncio.to_thread(scrape, client), "rssi_fixes_total")
+                waited = time.monotonic() + 5.0
+                while counted[0] < emitted and time.monotonic() < waited:
+                    await asyncio.sleep(0.05)
                 stop.set()
-                latencies, received = await reader
+                latencies = await reader
+                received = counted[0]
+                results["emitted"] = emitted
                 results["latencies"] = [
                     lat for due, lat in latencies if results["t0"] <= due <= results["t1"]
                 ]
@@ -386,7 +396,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"sustained {accepted / elapsed:,.0f} obs/s accepted over {elapsed:.1f} s; "
         f"{fixes / elapsed:,.0f} fixes/s; WebSocket received {results['received']:,} fixes "
-        f"in all (engine emitted {total(final, 'rssi_fixes_total'):,.0f})"
+        f"in all (the engine had emitted {results['emitted']:,.0f} when the client stopped)"
     )
     print("drops: " + ", ".join(f"{k} {v:,.0f}" for k, v in drops.items()))
     print(

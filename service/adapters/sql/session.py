@@ -4,13 +4,16 @@ SQLite gets foreign keys on, write-ahead logging, a busy timeout and real transa
 (SQLAlchemy emits ``BEGIN IMMEDIATE`` itself, so a transaction that reads first and then
 writes waits for the lock instead of failing; the sqlite3 driver's own transaction
 control is off). PostgreSQL gets a connect timeout and pre-ping, so the pool recovers
-when the server restarts.
+when the server restarts. JSON columns are written and read with orjson: the history's
+``aps`` and ``filtered`` columns are most of the cost of a history row on the event loop.
 """
 
 from __future__ import annotations
 
 import time
 from typing import Any
+
+import orjson
 
 from sqlalchemy import event, text
 from sqlalchemy.engine import URL, make_url
@@ -24,8 +27,15 @@ from sqlalchemy.ext.asyncio import (
 from service.settings import normalise_database_url
 
 
+def _json_text(value: Any) -> str:
+    return orjson.dumps(value).decode()
+
+
+_JSON_CODEC: dict[str, Any] = {"json_serializer": _json_text, "json_deserializer": orjson.loads}
+
+
 def _sqlite_engine(url: URL, timeout_s: float) -> AsyncEngine:
-    engine = create_async_engine(url, connect_args={"timeout": timeout_s})
+    engine = create_async_engine(url, connect_args={"timeout": timeout_s}, **_JSON_CODEC)
     busy_ms = round(timeout_s * 1000)
 
     @event.listens_for(engine.sync_engine, "connect")
@@ -60,6 +70,7 @@ class Database:
                 self.url,
                 pool_pre_ping=True,
                 connect_args={"timeout": timeout_s, "command_timeout": 60.0},
+                **_JSON_CODEC,
             )
         self.sessions: async_sessionmaker[AsyncSession] = async_sessionmaker(
             self.engine, expire_on_commit=False, autoflush=False
