@@ -14,7 +14,6 @@ import time
 from typing import Any
 
 import orjson
-
 from sqlalchemy import event, text
 from sqlalchemy.engine import URL, make_url
 from sqlalchemy.ext.asyncio import (
