@@ -46,7 +46,7 @@ from typing import Any, Protocol
 from sqlalchemy.exc import DataError, IntegrityError
 
 from ap_agent.wire import BatchRejectedError, decode_raw_batch
-from service.adapters.fixjson import history_row
+from service.adapters.fixjson import history_row, is_finite
 from service.adapters.sql import repository
 from service.adapters.sql.models import CalibrationRow
 from service.adapters.sql.session import Database
@@ -263,6 +263,10 @@ class HistoryWriter:
     def __call__(self, fixes: Sequence[PositionFix], /) -> None:
         buffer = self._buffer
         for fix in fixes:
+            if not is_finite(fix):
+                # Refused as the live stream refuses it: a JSON column cannot hold NaN.
+                self.refused += 1
+                continue
             if len(buffer) >= self.capacity:
                 buffer.popleft()
                 self.dropped += 1

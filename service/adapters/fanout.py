@@ -38,7 +38,7 @@ class FixFanout:
         for fix in fixes:
             try:
                 encoded.append((fix, fix_to_json(fix).decode()))
-            except ValueError:  # a non-finite number: JSON has none
+            except (ValueError, TypeError):  # a non-finite number, or not a JSON type
                 self.encode_errors += 1
                 if self.encode_errors == 1:
                     log.warning("a fix could not be serialized (non-finite value); dropped")

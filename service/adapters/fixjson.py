@@ -73,12 +73,13 @@ def fix_to_json(fix: PositionFix) -> bytes:
     Raises ``ValueError`` when a number is not finite: JSON has no NaN or infinity (and
     orjson, which writes a fix in a fifth of the stdlib's time, would write null).
     """
-    if not _finite(fix):
+    if not is_finite(fix):
         raise ValueError(f"fix of {fix.mac} at {fix.ts!r} has a non-finite number")
     return orjson.dumps(fix_to_dict(fix))
 
 
-def _finite(fix: PositionFix) -> bool:
+def is_finite(fix: PositionFix) -> bool:
+    """Whether every number of the fix is finite (JSON can carry it)."""
     total = fix.ts + fix.lam + fix.a_dbm
     for value in (fix.x, fix.y, fix.s, fix.t):
         if value is not None:

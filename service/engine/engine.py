@@ -817,8 +817,9 @@ class Engine:
                 del tracks[mac]
                 window = drafted.get(mac)
                 if window is not None and window.draft is not None:
-                    window.draft = None  # it was computed from the track just forgotten
-                    self.stats.drafts["stale"] += 1
+                    # It was computed from the track just forgotten: stale (recomputed and
+                    # counted at the close, and not drafted again).
+                    window.draft.epoch = -1
             self.stats.tracks_forgotten += len(stale)
         if self._trackers is not None:
             self._trackers.prune(horizon)

@@ -10,6 +10,7 @@ when the server restarts. JSON columns are written and read with orjson: the his
 
 from __future__ import annotations
 
+import json
 import time
 from typing import Any
 
@@ -30,7 +31,15 @@ def _json_text(value: Any) -> str:
     return orjson.dumps(value).decode()
 
 
-_JSON_CODEC: dict[str, Any] = {"json_serializer": _json_text, "json_deserializer": orjson.loads}
+def _json_value(text: str | bytes) -> Any:
+    try:
+        return orjson.loads(text)
+    except orjson.JSONDecodeError:
+        # Rows written by the stdlib encoder (before orjson) may hold NaN or Infinity.
+        return json.loads(text)
+
+
+_JSON_CODEC: dict[str, Any] = {"json_serializer": _json_text, "json_deserializer": _json_value}
 
 
 def _sqlite_engine(url: URL, timeout_s: float) -> AsyncEngine:

@@ -15,6 +15,7 @@ import sqlite3
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import asyncpg
 import httpx
@@ -239,3 +240,34 @@ def test_rows_the_database_refuses_are_dropped_not_retried_forever(database_url:
 
     assert history_row(fix(CAR, 1.0))["mac"] == CAR
     assert asyncio.run(scenario()) == (2, 1, 0, 2)
+
+
+def test_json_written_by_the_stdlib_encoder_still_reads(tmp_path: Path) -> None:
+    """Rows from before orjson: the stdlib wrote spaces, and NaN where a number was not
+    finite, which SQLite kept (PostgreSQL's JSON type never took NaN); both read back."""
+    database_url = f"sqlite+aiosqlite:///{tmp_path / 'old.db'}"
+
+    async def scenario() -> list[dict[str, object]]:
+        database = Database(database_url)
+        try:
+            await upgrade(database)
+            path = make_url(database_url).database
+            assert path is not None
+            with contextlib.closing(sqlite3.connect(path)) as connection, connection:
+                connection.execute(
+                    'INSERT INTO fixes (mac, ts, method, road_id, subgrid_id, k, "case", '
+                    "lam, a_dbm, aps, filtered) VALUES (?, 1.0, 'patent', 'main', 'main-0', 1, "
+                    "'k1_no_history', 2.5, -40.0, ?, 'null')",
+                    (CAR, '{"A": {"ap_id": "L-0", "rssi": NaN, "distance": 5.0, "samples": 1}}'),
+                )
+            async with database.sessions() as session:
+                rows = await repository.track(session, CAR, None, None, 10)
+            return [row.aps for row in rows]
+        finally:
+            await database.dispose()
+
+    (aps,) = asyncio.run(scenario())
+    reading = aps["A"]
+    assert isinstance(reading, dict)
+    assert math.isnan(reading["rssi"])
+    assert reading["distance"] == 5.0

@@ -164,6 +164,8 @@ def test_a_draft_read_from_a_track_then_forgotten_is_recomputed() -> None:
             assert engine.prepare(5.3) == 1
         assert engine.advance(5.45) == []  # prunes the track (last seen at 0.3)
         assert engine.track_count() == 0
+        if draft:
+            assert engine.prepare(5.45) == 0  # a stale draft is not made again
         (fix,) = engine.advance(5.6)
         results.append(fix)
         if draft:

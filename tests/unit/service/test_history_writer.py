@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 from collections.abc import AsyncIterator
+from dataclasses import replace
 from typing import Any
 
 from service.engine import PositionFix
@@ -93,3 +95,13 @@ async def test_stop_gives_up_on_a_dead_database_and_counts_the_loss() -> None:
     await writer.stop(task, timeout_s=0.1)
     assert writer.dropped == 2
     assert writer.written == 0
+
+
+async def test_a_fix_with_a_non_finite_number_is_refused_not_stored() -> None:
+    database = FlakyDatabase()
+    database.down = False
+    writer = HistoryWriter(database, capacity=10, batch_size=10, flush_s=10.0)  # type: ignore[arg-type]
+    writer([fix(1), replace(fix(2), lam=math.nan), replace(fix(3), ts=math.inf), fix(4)])
+    assert (writer.refused, writer.buffered) == (2, 2)
+    assert await writer.flush_once()
+    assert [r["ts"] for r in database.rows] == [1.0, 4.0]
