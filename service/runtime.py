@@ -232,8 +232,9 @@ class IngestStats:
 class HistoryWriter:
     """Writes fixes to the history behind the hot path, in batches (a fix listener).
 
-    Calling it enqueues rows in a bounded buffer; when the buffer is full the oldest rows
-    are dropped and counted. :meth:`run` writes them in transactions of at most
+    Calling it enqueues the fixes in a bounded buffer (turned into rows only when written,
+    off the window deadline's path); when the buffer is full the oldest are dropped and
+    counted. :meth:`run` writes them in transactions of at most
     ``batch_size`` rows, at least every ``flush_s`` while rows wait; when the database
     fails, the rows go back to the front of the buffer and writing is retried with
     back-off, so a slow or absent database delays history, never positioning.
@@ -244,7 +245,7 @@ class HistoryWriter:
         self.capacity = capacity
         self._batch_size = batch_size
         self._flush_s = flush_s
-        self._buffer: deque[dict[str, Any]] = deque()
+        self._buffer: deque[PositionFix] = deque()
         self._wake = asyncio.Event()
         self._stopping = False
         self._in_flight = 0
@@ -270,7 +271,7 @@ class HistoryWriter:
             if len(buffer) >= self.capacity:
                 buffer.popleft()
                 self.dropped += 1
-            buffer.append(history_row(fix))
+            buffer.append(fix)
         if len(buffer) >= self._batch_size:
             self._wake.set()
 
@@ -278,17 +279,18 @@ class HistoryWriter:
         async with self._database.sessions() as session, session.begin():
             await repository.insert_fixes(session, rows)
 
-    def _requeue(self, rows: list[dict[str, Any]]) -> None:
-        """Put unwritten rows back at the front of the buffer, as many as fit."""
+    def _requeue(self, fixes: list[PositionFix]) -> None:
+        """Put unwritten fixes back at the front of the buffer, as many as fit."""
         room = self.capacity - len(self._buffer)
-        keep = rows[len(rows) - room :] if room < len(rows) else rows
-        self.dropped += len(rows) - len(keep)
+        keep = fixes[len(fixes) - room :] if room < len(fixes) else fixes
+        self.dropped += len(fixes) - len(keep)
         self._buffer.extendleft(reversed(keep))
 
     async def flush_once(self) -> bool:
         """Write one batch; return False when the database failed (rows kept)."""
         count = min(self._batch_size, len(self._buffer))
-        rows = [self._buffer.popleft() for _ in range(count)]
+        fixes = [self._buffer.popleft() for _ in range(count)]
+        rows = [history_row(fix) for fix in fixes]
         self._in_flight = count
         try:
             await self._write(rows)
@@ -296,14 +298,14 @@ class HistoryWriter:
             # The database refuses what is in these rows, and would every time: write them
             # one by one and drop (count) the ones it refuses, instead of retrying forever.
             written = refused = 0
-            rest: list[dict[str, Any]] = []
+            rest: list[PositionFix] = []
             for n, row in enumerate(rows):
                 try:
                     await self._write([row])
                 except (DataError, IntegrityError):
                     refused += 1
                 except Exception:
-                    rest = rows[n:]  # the database itself is failing now: retry these
+                    rest = fixes[n:]  # the database itself is failing now: retry these
                     break
                 else:
                     written += 1
@@ -320,7 +322,7 @@ class HistoryWriter:
         except Exception as exc:
             self._in_flight = 0
             self.state.failed(exc)
-            self._requeue(rows)
+            self._requeue(fixes)
             return False
         self._in_flight = 0
         self.state.succeeded()
