@@ -304,21 +304,27 @@ def _envelope(raw: object) -> tuple[str, int, int, float, list[Any]]:
     return envelope.ap_id, envelope.boot, envelope.seq, envelope.sent_at, envelope.obs
 
 
+def loads_json(text: bytes | str) -> Any:
+    """JSON text as Python values: orjson (a fifth of the stdlib's time), or the stdlib
+    for what strict RFC 8259 JSON refuses and it reads (NaN and Infinity, which Python's
+    own encoder writes; a UTF-8 BOM). Raises ``ValueError`` (or ``UnicodeDecodeError``)
+    for what neither reads."""
+    try:
+        return orjson.loads(text)
+    except orjson.JSONDecodeError:
+        return json.loads(text)
+
+
 def decode_raw_batch(payload: bytes | str | dict[str, Any]) -> RawBatch:
     """:func:`decode_batch`'s checks, with the good observations as ``(mac, rssi, ts)``."""
     if isinstance(payload, dict):
         raw: object = payload
     else:
         try:
-            raw = orjson.loads(payload)  # a fifth of the stdlib's time on a batch
-        except orjson.JSONDecodeError:
-            # orjson reads strict RFC 8259 JSON only; the stdlib also reads what it refuses
-            # (NaN and Infinity, which Python's own encoder writes, a UTF-8 BOM): such a
-            # batch keeps its good observations and loses its bad ones to the checks below.
-            try:
-                raw = json.loads(payload)
-            except (UnicodeDecodeError, ValueError) as exc:
-                raise BatchRejectedError("bad_json", f"payload is not UTF-8 JSON: {exc}") from None
+            # A batch with NaN keeps its good observations: the checks below refuse the rest.
+            raw = loads_json(payload)
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise BatchRejectedError("bad_json", f"payload is not UTF-8 JSON: {exc}") from None
     ap_id, boot, seq, sent_at, items = _envelope(raw)
     good: list[tuple[str, float, float]] = []
     append = good.append

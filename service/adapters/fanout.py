@@ -41,7 +41,7 @@ class FixFanout:
             except (ValueError, TypeError):  # a non-finite number, or not a JSON type
                 self.encode_errors += 1
                 if self.encode_errors == 1:
-                    log.warning("a fix could not be serialized (non-finite value); dropped")
+                    log.warning("a fix could not be serialized (non-finite or not JSON); dropped")
         if encoded:
             for sink in self._sinks:
                 sink(encoded)

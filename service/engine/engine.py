@@ -194,8 +194,8 @@ class _Draft:
     Valid while nothing it was computed from has changed: the window's sample count, the
     registry (``epoch``), the λ of every subgrid state it ranged with, and the vehicle's
     tracks (which only the close of an earlier window or pruning change: the draft is
-    only made for the lowest open window, and pruning discards the drafts of the tracks
-    it forgets).
+    only made for the lowest open window, and pruning marks stale the drafts of the
+    tracks it forgets).
     """
 
     count: int
@@ -514,13 +514,13 @@ class Engine:
 
     def _draft(self, index: int, mac: str, window: _Window) -> _Draft:
         """A window's result from its samples and the current state; changes no state."""
-        filtered: dict[str, tuple[float, int]] = {}
-        means: dict[str, float] = {}
         ts = window.ts_sum / window.count
         if not any(ap_id in self._subgrids_of_ap for ap_id in window.rssi):
             # Heard by APs of no subgrid (registered, not yet in one): nothing to fuse.
-            return _Draft(window.count, self._epoch, (), ts, None, means, {})
+            return _Draft(window.count, self._epoch, (), ts, None, {}, {})
         bounds = self.settings.filter_bounds
+        filtered: dict[str, tuple[float, int]] = {}
+        means: dict[str, float] = {}
         for ap_id, samples in window.rssi.items():
             value = gaussian_filter(samples, bounds)
             assert value is not None  # every AP in the window has a sample

@@ -10,7 +10,6 @@ when the server restarts. JSON columns are written and read with orjson: the his
 
 from __future__ import annotations
 
-import json
 import time
 from typing import Any
 
@@ -24,6 +23,7 @@ from sqlalchemy.ext.asyncio import (
     create_async_engine,
 )
 
+from ap_agent.wire import loads_json
 from service.settings import normalise_database_url
 
 
@@ -31,15 +31,8 @@ def _json_text(value: Any) -> str:
     return orjson.dumps(value).decode()
 
 
-def _json_value(text: str | bytes) -> Any:
-    try:
-        return orjson.loads(text)
-    except orjson.JSONDecodeError:
-        # Rows written by the stdlib encoder (before orjson) may hold NaN or Infinity.
-        return json.loads(text)
-
-
-_JSON_CODEC: dict[str, Any] = {"json_serializer": _json_text, "json_deserializer": _json_value}
+# Reading falls back to the stdlib: rows written by it (before orjson) may hold NaN.
+_JSON_CODEC: dict[str, Any] = {"json_serializer": _json_text, "json_deserializer": loads_json}
 
 
 def _sqlite_engine(url: URL, timeout_s: float) -> AsyncEngine:
