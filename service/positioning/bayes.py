@@ -91,20 +91,24 @@ class BayesEstimate:
 def _moments(
     logw: Float32Array, s: Float32Array, t: Float32Array
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Per row, the normalised weights' mean (s, t) and covariance (ss, tt, st) of points
-    ``(s, t)`` with log-weights ``logw``; and the weights themselves."""
+    """Per row, the normalised weights' mean (s, t) and covariance (ss, tt, st) over a
+    grid (``s`` rows × along, ``t`` across; ``logw`` rows × along·across, across-major);
+    and the weights themselves, rows × across × along."""
+    rows, along = s.shape
     w = np.exp((logw - logw.max(axis=1, keepdims=True)).astype(np.float64))
     w /= w.sum(axis=1, keepdims=True)
+    w = w.reshape(rows, len(t), along)
     s64, t64 = s.astype(np.float64), t.astype(np.float64)
-    mean_s = (w * s64).sum(axis=1)
-    mean_t = (w * t64).sum(axis=1)
-    ds, dt = s64 - mean_s[:, None], t64 - mean_t[:, None]
+    w_s, w_t = w.sum(axis=1), w.sum(axis=2)
+    mean_s = (w_s * s64).sum(axis=1)
+    mean_t = w_t @ t64
+    ds, dt = s64 - mean_s[:, None], t64[None, :] - mean_t[:, None]
     return (
         mean_s,
         mean_t,
-        (w * ds * ds).sum(axis=1),
-        (w * dt * dt).sum(axis=1),
-        (w * ds * dt).sum(axis=1),
+        (w_s * ds * ds).sum(axis=1),
+        (w_t * dt * dt).sum(axis=1),
+        np.einsum("rj,rji,ri->r", dt, w, ds),
         w,
     )
 
@@ -112,15 +116,14 @@ def _moments(
 def _grid(
     lo: FloatArray, hi: FloatArray, along: int, t_lo: float, t_hi: float, across: int
 ) -> tuple[Float32Array, Float32Array, FloatArray, float]:
-    """Cell-centred grids per row: ``along`` points over ``[lo, hi]`` times ``across``
-    over ``[t_lo, t_hi]``, flattened; with the spacing along (per row) and across (m)."""
+    """Cell-centred grid lines per row: ``along`` points over ``[lo, hi]`` (rows × along)
+    and ``across`` over ``[t_lo, t_hi]`` (shared by every row); with the spacing along
+    (per row) and across (m)."""
     step = (hi - lo) / along
     s = lo[:, None] + step[:, None] * (np.arange(along) + 0.5)[None, :]
     t_step = (t_hi - t_lo) / across
     t = t_lo + t_step * (np.arange(across) + 0.5)
-    s_grid = np.repeat(s, across, axis=1).astype(np.float32)
-    t_grid = np.broadcast_to(np.tile(t, along), s_grid.shape).astype(np.float32)
-    return s_grid, t_grid, step, t_step
+    return s.astype(np.float32), t.astype(np.float32), step, t_step
 
 
 def _multimodal(marginal: FloatArray, cfg: BayesConfig) -> BoolArray:
@@ -170,15 +173,15 @@ def bayes_fixes(
     hi = np.minimum(layout.stretch[:, 1] + cfg.margin_m, road.s_max)
     hi = np.maximum(hi, lo + 1e-3)
     s_c, t_c, step_c, t_step = _grid(lo, hi, cfg.coarse_along, road.t_min, road.t_max, cfg.across)
-    ll_c = radio.log_likelihood(layout, s_c, t_c)
+    ll_c = radio.log_likelihood_grid(layout, s_c, t_c)
     mean_s, _mean_t, var_s, _var_t, _cov_st, w_c = _moments(ll_c, s_c, t_c)
-    split = _multimodal(w_c.reshape(len(windows), cfg.coarse_along, cfg.across).sum(axis=2), cfg)
+    split = _multimodal(w_c.sum(axis=1), cfg)
     half = np.maximum(cfg.fine_sigmas * np.sqrt(var_s), 2.0 * step_c)
     f_lo = np.maximum(mean_s - half, road.s_min)
     f_hi = np.minimum(mean_s + half, road.s_max)
     f_hi = np.maximum(f_hi, f_lo + 1e-3)
     s_f, t_f, step_f, _ = _grid(f_lo, f_hi, cfg.fine_along, road.t_min, road.t_max, cfg.across)
-    ll_f = radio.log_likelihood(layout, s_f, t_f)
+    ll_f = radio.log_likelihood_grid(layout, s_f, t_f)
     mean_s, mean_t, c_ss, c_tt, c_st, _w = _moments(ll_f, s_f, t_f)
     c_ss = c_ss + step_f * step_f / 12.0
     c_tt = c_tt + t_step * t_step / 12.0

@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 import numpy.typing as npt
@@ -277,6 +278,9 @@ class Layout:
     strongest heard AP's."""
     stretch: FloatArray
     """Per row, the heard APs' extent along the road, ``(lo, hi)`` (m)."""
+    heard: int
+    """Columns ``[0, heard)`` carry readings (or padding); the rest are silent APs, which
+    carry only a detection term."""
 
     def rows(self, picked: IntArray) -> Layout:
         """The layout of the listed rows only."""
@@ -288,7 +292,57 @@ class Layout:
             self.d_base[picked],
             self.centre[picked],
             self.stretch[picked],
+            self.heard,
         )
+
+
+@dataclass(frozen=True, slots=True)
+class _Columns:
+    """A layout's arrays column-major (columns × rows), as the likelihood's work arrays
+    are laid out, with a trailing axis for the points; the reading terms' of the heard
+    columns only."""
+
+    index: IntArray
+    q_offset: Float32Array
+    q_slope: Float32Array
+    q_base: npt.NDArray[np.int32]
+    d_base: npt.NDArray[np.int32]
+    heard: int
+
+    @classmethod
+    def of(cls, layout: Layout) -> _Columns:
+        heard = layout.heard
+        return cls(
+            np.ascontiguousarray(layout.index.T),
+            np.ascontiguousarray(layout.q_offset[:, :heard].T)[:, :, None],
+            np.ascontiguousarray(layout.q_slope[:, :heard].T)[:, :, None],
+            np.ascontiguousarray(layout.q_base[:, :heard].T)[:, :, None],
+            np.ascontiguousarray(layout.d_base.T)[:, :, None],
+            heard,
+        )
+
+
+class _Scratch:
+    """Work arrays of the likelihood, (columns × chunk × points): squared distances then
+    ``L``, terms, reading terms (float32) and table bins (int32)."""
+
+    def __init__(self, columns: int, chunk: int, points: int) -> None:
+        shape = (columns, chunk, points)
+        self._arrays = (
+            np.empty(shape, dtype=np.float32),
+            np.empty(shape, dtype=np.float32),
+            np.empty(shape, dtype=np.float32),
+            np.empty(shape, dtype=np.int32),
+        )
+
+    def of(
+        self, size: int
+    ) -> tuple[Float32Array, Float32Array, Float32Array, npt.NDArray[np.int32]]:
+        """The arrays' first ``size`` rows of every column."""
+        g, w, out, b = self._arrays
+        if size == g.shape[1]:
+            return g, w, out, b
+        return g[:, :size], w[:, :size], out[:, :size], b[:, :size]
 
 
 class RadioLikelihood:
@@ -375,9 +429,10 @@ class RadioLikelihood:
         every = np.fromiter((len(w.ap_index) for w in windows), np.intp, rows)
         total = int(every.sum())
         row_all = np.repeat(np.arange(rows), every)
-        ap_all = np.fromiter((a for w in windows for a in w.ap_index), np.intp, total)
-        rssi_all = np.fromiter((r for w in windows for r in w.rssi_dbm), np.float64, total)
-        n_all = np.fromiter((n for w in windows for n in w.samples), np.int32, total)
+        flat = chain.from_iterable
+        ap_all = np.fromiter(flat(w.ap_index for w in windows), np.intp, total)
+        rssi_all = np.fromiter(flat(w.rssi_dbm for w in windows), np.float64, total)
+        n_all = np.fromiter(flat(w.samples for w in windows), np.int32, total)
         # Per row, strongest first (a stable sort: equal readings keep their order).
         order = np.lexsort((-rssi_all, row_all))
         first = np.cumsum(every) - every
@@ -418,60 +473,104 @@ class RadioLikelihood:
             found = np.isfinite(np.take_along_axis(along, nearest, axis=1))
             index[:, width:] = nearest
             d_base[:, width:] = np.where(found, _BINS, 2 * _BINS)
-        return Layout(index, q_offset, q_slope, q_base, d_base, centre, stretch)
+        return Layout(index, q_offset, q_slope, q_base, d_base, centre, stretch, width)
 
     def log_likelihood(self, layout: Layout, s: Float32Array, t: Float32Array) -> Float32Array:
         """Log-likelihood of every particle of every row of ``layout``, shape of ``s``.
 
-        One (vehicles × APs × particles) array, worked in float32, in place and in chunks
+        One (APs × vehicles × particles) array, worked in float32, in place and in chunks
         of vehicles so that it stays in cache (particles innermost: every operation runs
-        over contiguous memory). Distances enter as ``L = ln(d²)``; the reading terms come
-        from the reading table, the detection terms from the detection table.
+        over contiguous memory, and so does the block of heard columns). Distances enter
+        as ``L = ln(d²)``; the reading terms come from the reading table (heard columns
+        only: silent ones have none), the detection terms from the detection table.
         """
-        road = self.road
-        detection = self.detection_table()
-        reading = self._reading_table.ravel()
-        ap_s = road.ap_s.astype(np.float32)
-        ap_t = road.ap_t.astype(np.float32)
+        ap_s = self.road.ap_s.astype(np.float32)
+        ap_t = self.road.ap_t.astype(np.float32)
         rows, n = s.shape
-        width = layout.index.shape[1]
         total = np.empty(s.shape, dtype=np.float32)
-        chunk = min(_CHUNK, rows)
-        lg = np.empty((chunk, width, n), dtype=np.float32)
-        work = np.empty_like(lg)
-        ll = np.empty_like(lg)
-        bins = np.empty(lg.shape, dtype=np.int32)
-        floor = np.float32(_L_FLOOR)
-        d_scale, d_shift = np.float32(1.0 / _DL), np.float32(-_L0 / _DL)
+        tables = (self._reading_table.ravel(), self.detection_table())
+        scratch = _Scratch(layout.index.shape[1], min(_CHUNK, rows), n)
+        columns = _Columns.of(layout)
+        col_s, col_t = ap_s[columns.index][:, :, None], ap_t[columns.index][:, :, None]
+        for begin in range(0, rows, _CHUNK):
+            part = slice(begin, begin + _CHUNK)
+            g, w = scratch.of(min(_CHUNK, rows - begin))[:2]
+            np.subtract(s[part][None, :, :], col_s[:, part], out=g)
+            np.multiply(g, g, out=g)
+            np.subtract(t[part][None, :, :], col_t[:, part], out=w)
+            np.multiply(w, w, out=w)
+            np.add(g, w, out=g)
+            self._terms(columns, part, scratch, tables, total[part])
+        return total
+
+    def log_likelihood_grid(
+        self, layout: Layout, s_along: Float32Array, t_across: Float32Array
+    ) -> Float32Array:
+        """Log-likelihood on a grid per row: ``s_along`` (rows × along, m) times the
+        ``t_across`` (across, m) shared by every row, flattened across-major (point
+        ``j·along + i`` is ``(s_along[:, i], t_across[j])``).
+
+        The same numbers as :meth:`log_likelihood` on the flattened grid, bit for bit, at
+        less cost: the squared offsets along and across are worked once per grid line.
+        """
+        ap_s = self.road.ap_s.astype(np.float32)
+        ap_t = self.road.ap_t.astype(np.float32)
+        rows, along = s_along.shape
+        across = len(t_across)
+        width = layout.index.shape[1]
+        total = np.empty((rows, along * across), dtype=np.float32)
+        tables = (self._reading_table.ravel(), self.detection_table())
+        scratch = _Scratch(width, min(_CHUNK, rows), along * across)
+        columns = _Columns.of(layout)
+        ds = s_along[None, :, :] - ap_s[columns.index][:, :, None]
+        np.multiply(ds, ds, out=ds)
+        dt = t_across[None, None, :] - ap_t[columns.index][:, :, None]
+        np.multiply(dt, dt, out=dt)
         for begin in range(0, rows, _CHUNK):
             part = slice(begin, begin + _CHUNK)
             size = min(_CHUNK, rows - begin)
-            g, w, out, b = lg[:size], work[:size], ll[:size], bins[:size]
-            cols = layout.index[part]
-            np.subtract(s[part][:, None, :], ap_s[cols][:, :, None], out=g)
-            np.multiply(g, g, out=g)
-            np.subtract(t[part][:, None, :], ap_t[cols][:, :, None], out=w)
-            np.multiply(w, w, out=w)
-            np.add(g, w, out=g)
-            np.log(g, out=g)
-            np.maximum(g, floor, out=g)
-            # Reading terms: the residual's table bin, offset + slope·L (see _layout).
-            np.multiply(g, layout.q_slope[part][:, :, None], out=w)
-            np.add(w, layout.q_offset[part][:, :, None], out=w)
-            np.copyto(b, w, casting="unsafe")
-            np.clip(b, 0, _QBINS - 1, out=b)
-            np.add(b, layout.q_base[part][:, :, None], out=b)
-            np.take(reading, b, out=out)
-            # Detection terms: L's table bin (L ≥ the floor, above the table's start).
-            np.multiply(g, d_scale, out=w)
-            np.add(w, d_shift, out=w)
-            np.copyto(b, w, casting="unsafe")
-            np.minimum(b, _BINS - 1, out=b)
-            np.add(b, layout.d_base[part][:, :, None], out=b)
-            np.take(detection, b, out=w)
-            np.add(out, w, out=out)
-            np.sum(out, axis=1, out=total[part])
+            np.add(
+                ds[:, part, None, :],
+                dt[:, part, :, None],
+                out=scratch.of(size)[0].reshape(width, size, across, along),
+            )
+            self._terms(columns, part, scratch, tables, total[part])
         return total
+
+    def _terms(
+        self,
+        columns: _Columns,
+        part: slice,
+        scratch: _Scratch,
+        tables: tuple[Float32Array, Float32Array],
+        total: Float32Array,
+    ) -> None:
+        """Sum over the columns of ``part``'s log-likelihood terms into ``total``, from the
+        squared distances in ``scratch``'s first array (overwritten) and the ``(reading,
+        detection)`` tables, flat."""
+        reading, detection = tables
+        g, w, out, b = scratch.of(total.shape[0])
+        heard = columns.heard
+        np.log(g, out=g)
+        np.maximum(g, np.float32(_L_FLOOR), out=g)
+        # Reading terms: the residual's table bin, offset + slope·L (see layout).
+        gh, wh, oh, bh = g[:heard], w[:heard], out[:heard], b[:heard]
+        np.multiply(gh, columns.q_slope[:, part], out=wh)
+        np.add(wh, columns.q_offset[:, part], out=wh)
+        np.copyto(bh, wh, casting="unsafe")
+        np.maximum(bh, 0, out=bh)
+        np.minimum(bh, _QBINS - 1, out=bh)
+        np.add(bh, columns.q_base[:, part], out=bh)
+        np.take(reading, bh, out=oh)
+        # Detection terms: L's table bin (L ≥ the floor, above the table's start).
+        np.multiply(g, np.float32(1.0 / _DL), out=w)
+        np.add(w, np.float32(-_L0 / _DL), out=w)
+        np.copyto(b, w, casting="unsafe")
+        np.minimum(b, _BINS - 1, out=b)
+        np.add(b, columns.d_base[:, part], out=b)
+        np.take(detection, b, out=w)
+        np.add(wh, oh, out=wh)
+        np.sum(w, axis=0, out=total)
 
     def learn_detection(
         self,
