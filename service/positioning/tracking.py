@@ -97,6 +97,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from itertools import chain
 
 import numpy as np
 import numpy.typing as npt
@@ -133,16 +134,28 @@ _MOVING_MPS = 0.3
 
 
 def _weighted_median(values: Float32Array, weights: Float32Array) -> FloatArray:
-    """Per row, the value at which the cumulative weight reaches one half.
+    """Per row, the value at which the cumulative weight reaches one half (``values``
+    ≥ 0).
 
     The speed is reported this way: a stopped vehicle's cloud has most of its weight at
     0, which a mean of ``|v|`` would show as creeping.
+
+    Sorted as one int64 key per particle, the value's float32 bits (which order as
+    integers for values ≥ 0) above the particle's column: ``sort`` is several times
+    faster than ``argsort``, and ties (which hold one value) fall in column order.
     """
-    order = np.argsort(values, axis=1)
-    cumulative = np.cumsum(np.take_along_axis(weights, order, axis=1), axis=1)
+    rows, n = values.shape
+    shift = max(n - 1, 1).bit_length()
+    keys = values.view(np.int32).astype(np.int64)
+    keys <<= shift
+    keys += np.arange(n, dtype=np.int64)
+    keys.sort(axis=1)
+    keys &= (1 << shift) - 1
+    keys += (np.arange(rows, dtype=np.int64) * n)[:, None]
+    cumulative = np.take(weights, keys).cumsum(axis=1)
     half = (cumulative < 0.5 * cumulative[:, -1:]).sum(axis=1)
-    chosen = np.take_along_axis(order, np.minimum(half, values.shape[1] - 1)[:, None], axis=1)
-    median: FloatArray = np.take_along_axis(values, chosen, axis=1)[:, 0].astype(np.float64)
+    chosen = keys[np.arange(rows), np.minimum(half, n - 1)]
+    median: FloatArray = np.take(values, chosen).astype(np.float64)
     return median
 
 
@@ -412,11 +425,11 @@ class ParticleTracker:
         inside = (mean_s[rows] > road.ap_s.min() + 10.0) & (mean_s[rows] < road.ap_s.max() - 10.0)
         good = rows[(std[rows] <= 2.0) & inside].tolist()
         if good:
-            ap = np.concatenate([np.asarray(readings[r].ap_index, dtype=np.intp) for r in good])
-            rssi = np.concatenate(
-                [np.asarray(readings[r].rssi_dbm, dtype=np.float64) for r in good]
-            )
             counts = [len(readings[r].ap_index) for r in good]
+            total = sum(counts)
+            flat = chain.from_iterable
+            ap = np.fromiter(flat(readings[r].ap_index for r in good), np.intp, total)
+            rssi = np.fromiter(flat(readings[r].rssi_dbm for r in good), np.float64, total)
             d = np.hypot(
                 road.ap_s[ap] - np.repeat(mean_s[good], counts),
                 road.ap_t[ap] - np.repeat(mean_t[good], counts),
@@ -801,7 +814,7 @@ class ParticleTracker:
         edges[:, -1] = n
         counts = np.diff(edges, axis=1, prepend=0)
         pick = np.repeat(np.arange(rows * size), counts.ravel())
-        picked = state.reshape(3, rows * size)[:, pick].reshape(3, rows, n)
+        picked = np.take(state.reshape(3, rows * size), pick, axis=1).reshape(3, rows, n)
         jitter = rng.standard_normal((3, rows, n), dtype=np.float32)
         jitter *= np.array([cfg.roughen_s_m, cfg.roughen_v_mps, cfg.roughen_t_m], dtype=np.float32)[
             :, None, None

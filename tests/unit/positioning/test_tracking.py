@@ -17,6 +17,7 @@ from service.positioning.tracking import (
     TrackerConfig,
     TrackEstimate,
     WindowReading,
+    _weighted_median,
     reading_log_likelihood,
 )
 
@@ -578,3 +579,31 @@ def test_any_motion_gives_finite_estimates_inside_the_road(
         assert yy >= -1e-9
         assert xx * yy - xy * xy >= -1e-6 * max(1.0, xx * yy)
         assert (e.x, e.y) == pytest.approx(model.to_site(e.s, e.t), abs=1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    rows=st.integers(1, 6),
+    n=st.integers(1, 300),
+    stopped=st.floats(0.0, 1.0),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_the_weighted_median_is_where_half_the_weight_is_reached(
+    rows: int, n: int, stopped: float, seed: int
+) -> None:
+    # Speeds with many exact zeros (stopped particles) and repeated values: ties.
+    rng = np.random.default_rng(seed)
+    values = np.round(np.abs(rng.normal(0.0, 4.0, (rows, n))), 1).astype(np.float32)
+    values[rng.random((rows, n)) < stopped] = 0.0
+    weights = rng.random((rows, n)).astype(np.float32)
+    median = _weighted_median(values, weights)
+    for row in range(rows):
+        order = np.argsort(values[row], kind="stable")
+        reached = np.cumsum(weights[row][order].astype(np.float64))
+        at = min(int(np.searchsorted(reached, 0.5 * reached[-1])), n - 1)
+        # Within float32 rounding of the cumulative weights: the value at, or next to, the
+        # point where half the weight is reached.
+        near = {float(values[row][order][i]) for i in range(max(at - 1, 0), min(at + 2, n))}
+        assert median[row] in near
+        below = weights[row][values[row] < median[row]].sum(dtype=np.float64)
+        assert below <= 0.5 * reached[-1] * (1 + 1e-5)
