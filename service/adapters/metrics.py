@@ -4,14 +4,15 @@ Nothing on the hot path is instrumented: :class:`CentreCollector` reads the coun
 runtime, the zenoh bus and the WebSocket hub keep anyway, at scrape time. Each app has a
 :class:`~prometheus_client.CollectorRegistry` of its own (never the global one), so a
 process can run several apps (tests do). No label ever holds a vehicle MAC: labels are
-causes, fusion cases, methods and subgrid ids.
+causes, fusion cases, methods, subgrid and road ids.
 
 Metrics (all prefixed ``rssi_``): observations and batches accepted and rejected by
 cause (every :class:`~ap_agent.wire.RejectCause` from the start, at 0 until it happens),
 batch sequence gaps, recoveries and duplicates, unrecoverable zenoh misses, fixes by
 method and case, windows, the zenoh ingest queue and publisher, calibration attempts and
-λ per subgrid, probe commands, WebSocket clients and drops, fixes the live stream could
-not serialize, the history buffer, APs online.
+λ per subgrid, the tracker's learnt exponent shift per road, probe commands, WebSocket
+clients and drops, fixes the live stream could not serialize, the history buffer, APs
+online.
 """
 
 from __future__ import annotations
@@ -211,6 +212,16 @@ class CentreCollector(Collector):
             if value is not None:
                 lam.add_metric([subgrid.subgrid_id], value)
         yield lam
+        shift = GaugeMetricFamily(
+            "rssi_tracker_exponent_shift",
+            "How far the tracker's path-loss exponent, learnt from its well-localised "
+            "vehicles, is from the calibration's, per road (a large shift: the calibration "
+            "does not fit the road's vehicles).",
+            labels=["road_id"],
+        )
+        for road_id, value in sorted(centre.engine.tracker_exponent_shifts().items()):
+            shift.add_metric([road_id], value)
+        yield shift
         pending = GaugeMetricFamily(
             "rssi_calibrations_pending", "Calibration attempts not yet stored."
         )

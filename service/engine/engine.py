@@ -308,6 +308,13 @@ class Engine:
             return len(self._track_tables[method])
         return len(self._tracks[method])
 
+    def tracker_exponent_shifts(self) -> dict[str, float]:
+        """Per road the tracker follows, its learnt shift of the path-loss exponent from
+        the calibration's (empty without the tracker)."""
+        if self._trackers is None or not self.settings.tracking:
+            return {}
+        return self._trackers.exponent_shifts()
+
     # -- ingest ----------------------------------------------------------------------
 
     def recoverable(self, ts: float) -> bool:

@@ -132,6 +132,12 @@ class RoadTrackers:
         self._radio[road_id] = fit
         self._dirty = True
 
+    def exponent_shifts(self) -> dict[str, float]:
+        """Per tracked road, how far the tracker's learnt path-loss exponent is from the
+        calibration's (:attr:`ParticleTracker.exponent_shift`): a large shift says the
+        calibration does not fit the road's vehicles."""
+        return {road_id: tracker.exponent_shift for road_id, tracker in self._trackers.items()}
+
     def has_fit(self, road_id: str) -> bool:
         """Whether the road's radio parameters have been fitted yet."""
         return road_id in self._radio

@@ -11,12 +11,14 @@ import pytest
 from prometheus_client import generate_latest
 from prometheus_client.parser import text_string_to_metric_families
 
+from ap_agent.simulator import RoadSimulator, load_scenario
 from ap_agent.wire import RejectCause
 from service.adapters.fanout import EncodedFix, FixFanout
 from service.adapters.metrics import metrics_registry
 from service.adapters.sql import Database, SqlStorage
 from service.adapters.ws import WebSocketHub
 from service.engine import PositionFix
+from service.evaluation import registry_from_road
 from service.runtime import BATCH_CAUSES, CLIENT_OBSERVATION_CAUSES, Centre
 from service.settings import CentreSettings
 
@@ -118,3 +120,35 @@ async def test_admission_track_and_recovery_counters_are_series_from_the_start(
     engine = (await centre.health())["engine"]
     assert (engine["vehicles_evicted"], engine["predictions_dropped"]) == (1, 3)
     assert (engine["windows_recovered"], engine["vehicles"]) == (6, 0)
+
+
+async def test_the_trackers_exponent_shift_is_a_gauge_per_road(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'unused.db'}"
+    database = Database(url)
+    try:
+        tracked = Centre(
+            CentreSettings(database_url=url, tracking=True), SqlStorage(database), clock=lambda: 1.0
+        )
+        scenario = load_scenario("default")
+        tracked.engine.set_registry(registry_from_road(RoadSimulator(scenario, 1).road))
+        text = generate_latest(metrics_registry(tracked, WebSocketHub(10), FixFanout([])))
+        shifts = tracked.engine.tracker_exponent_shifts()
+        assert list(shifts) == [road.road_id for road in tracked.engine.registry.roads]
+        assert labelled(text, "rssi_tracker_exponent_shift", "road_id") == shifts
+        untracked = Centre(
+            CentreSettings(database_url=url), SqlStorage(database), clock=lambda: 1.0
+        )
+        untracked.engine.set_registry(tracked.engine.registry)
+        text = generate_latest(metrics_registry(untracked, WebSocketHub(10), FixFanout([])))
+        assert labelled(text, "rssi_tracker_exponent_shift", "road_id") == {}
+    finally:
+        await database.dispose()
+
+
+def labelled(text: bytes, name: str, label: str) -> dict[str, float]:
+    return {
+        sample.labels[label]: sample.value
+        for family in text_string_to_metric_families(text.decode())
+        for sample in family.samples
+        if sample.name == name
+    }
