@@ -31,7 +31,12 @@ Figures, over the ``--duration`` s after ``--warmup`` s:
   that deadline. It includes the advance loop's granularity (up to ``--advance`` s, the
   interval at which the centre looks for due windows), the engine's work on every window
   due at that moment, serialization, the WebSocket send and the client's receive.
-  p50, p99 and max over all fixes of the measured interval.
+  p50, p99 and max over all fixes of the measured interval;
+* the centre's resident memory (its process and any children, from ``/proc``), sampled
+  every 5 s of the measured interval: at its start, its most, at its end and, when it
+  lasts longer than 2 minutes, the end against the first sample after 2 minutes (a
+  bounded centre levels off: ``--duration 600`` at ``--vehicles 10000`` is the
+  10-minute check).
 
 ``--versus-bare`` measures the centre against the limit in the same run: first the same
 publishers, at the same offered rate, put into a bare zenoh subscriber (this script with
@@ -75,6 +80,10 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+RSS_EVERY_S = 5.0
+"""How often the centre's resident memory is sampled while measured (s)."""
 
 
 def free_port() -> int:
@@ -386,6 +395,25 @@ def bare_phase(
     }
 
 
+def tree_rss_bytes(pid: int) -> int:
+    """Resident memory of a process and all its descendants (bytes), from ``/proc``: the
+    centre's, whatever processes it runs."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            # The command name may hold spaces: the fields after its closing ")" are fixed.
+            parent = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            children.setdefault(parent, []).append(int(stat.parent.name))
+    total, todo = 0, [pid]
+    page = os.sysconf("SC_PAGE_SIZE")
+    while todo:
+        current = todo.pop()
+        with contextlib.suppress(OSError, ValueError, IndexError):
+            total += int(Path(f"/proc/{current}/statm").read_text().split()[1]) * page
+        todo.extend(children.get(current, []))
+    return total
+
+
 def percentile(values: list[float], q: float) -> float:
     ordered = sorted(values)
     index = min(len(ordered) - 1, max(0, math.ceil(q * len(ordered)) - 1))
@@ -479,7 +507,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                         stdout=subprocess.DEVNULL,
                         stderr=subprocess.DEVNULL,
                     )  # fmt: skip
-                await asyncio.sleep(args.duration)
+                # The centre's memory over the measured time, every RSS_EVERY_S (and at its
+                # end): a bounded centre levels off after the first minutes.
+                rss: list[tuple[float, int]] = [(0.0, tree_rss_bytes(centre.pid))]
+                end = time.monotonic() + args.duration
+                while (left := end - time.monotonic()) > 0:
+                    await asyncio.sleep(min(RSS_EVERY_S, left))
+                    rss.append((time.time() - results["t0"], tree_rss_bytes(centre.pid)))
+                results["rss"] = rss
                 results["after"] = await asyncio.to_thread(scrape, client)
                 results["t1"] = time.time()
                 results["health"] = (await asyncio.to_thread(client.get, "/v1/health")).json()
@@ -566,6 +601,19 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             f"max {max(latencies) * 1000:.1f} ms (advance interval {args.advance * 1000:.0f} ms)"
         )
     print("publishers: " + "; ".join(json.dumps(r) for r in publisher_reports))
+    rss = results["rss"]
+    at_two = next(((t, b) for t, b in rss if t >= 120.0), None)
+    line = (
+        f"centre RSS (its processes): {rss[0][1] / 2**20:,.0f} MiB at the start of the measured "
+        f"time, {max(b for _, b in rss) / 2**20:,.0f} MiB at most, "
+        f"{rss[-1][1] / 2**20:,.0f} MiB at its end ({rss[-1][0]:.0f} s)"
+    )
+    if at_two is not None and rss[-1][0] > at_two[0]:
+        line += (
+            f"; {at_two[1] / 2**20:,.0f} MiB after {at_two[0]:.0f} s, so the end is "
+            f"{100 * (rss[-1][1] / at_two[1] - 1):+.1f}% of that"
+        )
+    print(line)
     target = accepted / elapsed >= 0.99 * args.rate and not any(drops.values())
     print(f"nothing dropped at the offered rate: {'yes' if target else 'NO'}")
     if bare is not None:
