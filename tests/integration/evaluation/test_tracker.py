@@ -3,6 +3,11 @@ beating every other method, noiseless convergence, stops, and vehicles leaving t
 
 The tracker's parameters were chosen on the shipped seeds of the default, two-way, depot
 and outliers scenarios (10-minute runs); seed 8080 below was never used to choose them.
+
+Every figure these tests read (``Evaluation.tracking``) is the clamped engine's, so they
+run that engine alone (:func:`_evaluate_clamped`): ``evaluate`` would also run the
+unclamped one, which takes the same stream and changes none of these numbers, at twice the
+cost.
 """
 
 from __future__ import annotations
@@ -12,18 +17,43 @@ import math
 import numpy as np
 import pytest
 
-from ap_agent.simulator import load_scenario, override
+from ap_agent.simulator import Scenario, load_scenario, override
 from service.engine import EngineSettings, Method
-from service.evaluation import evaluate, simulate
+from service.evaluation import METHODS, Evaluation, measure, registry_from_road, simulate
 
 UNTUNED_SEED = 8080
+
+
+def _evaluate_clamped(scenario: Scenario, seed: int) -> Evaluation:
+    """``evaluate(scenario, seed)`` with only the clamped engine run: its ``tracking`` (and
+    every clamped figure) is ``evaluate``'s, number for number. The two engines of
+    ``evaluate`` are independent (each has its own state; the calibration probes are sent
+    once per round, on the clamped engine's attempts, which do not depend on clamping), and
+    ``measure`` scores each run on its own; it wants an unclamped run too, so it is given
+    the clamped one again and that half of the result is meaningless here."""
+    settings = EngineSettings(tracking=True)
+    sim, runs, fed = simulate(scenario, seed, settings, METHODS, clamps=(True,))
+    return measure(
+        scenario.name,
+        sim.seed,
+        {True: runs[True], False: runs[True]},
+        registry_from_road(sim.road),
+        sim.truth,
+        settings,
+        METHODS,
+        observations=fed,
+        elapsed_s=1.0,
+        lambda0=sim.road.lambda0,
+    )
 
 
 def test_uncertainty_is_honest_on_an_untuned_seed() -> None:
     """Squared Mahalanobis distance of the truth ≤ 1 in 35-45% of windows and ≤ 4 in
     80-90% (a 2-D normal: 39% and 86%); and the pass mark: a lower mean error than every
     other method on the same windows, at most half the patent fusion's."""
-    result = evaluate(override(load_scenario("default"), {"run.duration_s": 600.0}), UNTUNED_SEED)
+    result = _evaluate_clamped(
+        override(load_scenario("default"), {"run.duration_s": 600.0}), UNTUNED_SEED
+    )
     tracking = result.tracking
     assert 0.35 <= tracking["coverage_m2_le_1"] <= 0.45
     assert 0.80 <= tracking["coverage_m2_le_4"] <= 0.90
@@ -113,5 +143,7 @@ def test_a_vehicle_that_leaves_the_road_is_dropped_after_the_idle_time() -> None
 
 @pytest.mark.parametrize("name", ["clean", "harsh"])
 def test_tracker_beats_every_method_on_the_other_scenarios(name: str) -> None:
-    result = evaluate(override(load_scenario(name), {"run.duration_s": 300.0}), UNTUNED_SEED)
+    result = _evaluate_clamped(
+        override(load_scenario(name), {"run.duration_s": 300.0}), UNTUNED_SEED
+    )
     assert result.tracking["lowest"]
