@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 
 import pytest
-from hypothesis import HealthCheck, assume, event, find, given, settings
+from hypothesis import HealthCheck, Phase, assume, event, find, given, settings
 from hypothesis import strategies as st
 
 from service.positioning import (
@@ -340,9 +340,11 @@ def test_k1_closed_form_agrees_with_vector_form(
 
 @pytest.mark.parametrize("case", CASES)
 def test_distance_strategy_reaches_every_case(case: str) -> None:
+    # Generation only: any example of the case proves it reachable, so the (costly)
+    # shrinking of the first one found to a minimal one is skipped.
     found = find(
         windows(),
         lambda w: fuse(w.road.subgrid, w.distances, w.previous, w.heading).case == case,
-        settings=settings(max_examples=5000, database=None),
+        settings=settings(max_examples=5000, database=None, phases=[Phase.generate]),
     )
     assert fuse(found.road.subgrid, found.distances, found.previous, found.heading).case == case
