@@ -10,9 +10,11 @@ decide apart), and such ties are counted and reported (``record_property``, and 
 ``-s`` output); they must stay below 1 in 10,000 fixes.
 
 Each scenario is cut to its first ``COMPARE_DURATION_S`` simulated seconds (whole runs are
-30 minutes each; ``RSSI_COMPARE_DURATION_S=1800`` runs them whole), the 1,000-vehicle
-queue of the benchmark to ``QUEUE_DURATION_S`` (its two runs with the tracker on 1,000
-vehicles cost about 6 s per simulated second).
+30 minutes each; ``RSSI_COMPARE_DURATION_S=1800`` runs them whole): 70 s takes in the first
+calibration round (due at 60 s, ``calibration_interval_s``) and ten seconds of fixes on its
+λ. The 1,000-vehicle queue of the benchmark is cut to ``QUEUE_DURATION_S`` (its two runs
+with the tracker on 1,000 vehicles cost about 6 s per simulated second; 4 s give thousands
+of fixes, tracks carried over several windows).
 """
 
 from __future__ import annotations
@@ -28,8 +30,8 @@ from service.engine import EngineSettings, Method, PositionFix
 from service.evaluation.replay import registry_from_road, simulate
 from service.positioning import Subgrid
 
-COMPARE_DURATION_S = float(os.environ.get("RSSI_COMPARE_DURATION_S", "90"))
-QUEUE_DURATION_S = float(os.environ.get("RSSI_COMPARE_DURATION_S", "6"))
+COMPARE_DURATION_S = float(os.environ.get("RSSI_COMPARE_DURATION_S", "70"))
+QUEUE_DURATION_S = float(os.environ.get("RSSI_COMPARE_DURATION_S", "4"))
 BENCH_SCENARIOS = sorted((Path(__file__).parents[3] / "bench" / "scenarios").glob("*.toml"))
 SCENARIOS = [*shipped_scenarios(), *(str(p) for p in BENCH_SCENARIOS)]
 METHODS = tuple(Method)
