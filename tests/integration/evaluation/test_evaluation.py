@@ -53,7 +53,8 @@ def test_noiseless_k4_windows_are_within_half_a_metre() -> None:
 
 
 def test_same_seed_same_output_and_seed_matters() -> None:
-    scenario = _short("clean", 90.0)
+    # 65 s: past the first calibration round (due at 60 s), so λ is in what is compared.
+    scenario = _short("clean", 65.0)
     first = evaluate(scenario, seed=11).as_dict()
     again = evaluate(scenario, seed=11).as_dict()
     other = evaluate(scenario, seed=12).as_dict()

@@ -135,7 +135,9 @@ def test_drafted_windows_give_exactly_the_fixes_of_undrafted_ones(
     methods = [Method.PATENT, Method.PATENT_FIXED, Method.THREE_POINT]
     if tracking:
         methods.append(Method.TRACKER)
-    observations = stream(seed, 60.0)
+    # 45 s hold the registry change (at 30.4 s), a dozen calibration rounds and two of the
+    # 6 s silences that get tracks forgotten (at 14 s and 33 s).
+    observations = stream(seed, 45.0)
     plain = Engine(registry(), settings, methods)
     drafting = Engine(registry(), settings, methods)
     expected = run(plain, observations, draft=False)
