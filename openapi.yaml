@@ -3661,6 +3661,12 @@ components:
           title: Batches Missed
           description: Batches lost beyond the agents' recovery caches.
           default: 0
+        queue_expired:
+          type: integer
+          title: Queue Expired
+          description: 'Batches dropped unread: they waited in the queue until every window they could
+            feed had closed (a centre that fell behind).'
+          default: 0
         fixes_offered:
           type: integer
           title: Fixes Offered

@@ -565,6 +565,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
     drops = {
         "zenoh queue": final["rssi_zenoh_queue_dropped_total"],
+        "zenoh expired": final.get("rssi_zenoh_queue_expired_total", 0.0),
         "zenoh missed": final["rssi_zenoh_batches_missed_total"],
         "sequence gaps": final["rssi_sequence_gaps_total"],
         "rejected": sum(rejected.values()),

@@ -224,7 +224,7 @@ def create_app(settings: CentreSettings, *, clock: Clock | None = None) -> FastA
             publishing = False
             if bus is not None:
                 async with _starting("zenoh"):
-                    await bus.start(centre.ingest_batch_sliced)
+                    await bus.start(centre.ingest_batch_sliced, centre.batch_expired)
                 stack.push_async_callback(bus.stop)
                 stack.callback(centre.add_registry_listener(bus.follow_registry))
                 if settings.zenoh_probes:

@@ -174,6 +174,12 @@ class CentreCollector(Collector):
             ("rssi_zenoh_batches_received", "batches_received", "Batches taken from zenoh."),
             ("rssi_zenoh_queue_dropped", "queue_dropped", "Batches dropped: ingest queue full."),
             ("rssi_zenoh_batches_missed", "batches_missed", "Batches lost beyond recovery."),
+            (
+                "rssi_zenoh_queue_expired",
+                "queue_expired",
+                "Batches dropped unread: they waited in the ingest queue until every window "
+                "they could feed had closed.",
+            ),
             ("rssi_zenoh_puts", "puts", "Fixes and probe commands put on zenoh."),
             ("rssi_zenoh_publish_dropped", "publish_dropped", "Puts dropped: publisher full."),
             ("rssi_zenoh_publish_errors", "publish_errors", "Puts that failed."),

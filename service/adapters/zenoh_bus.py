@@ -130,10 +130,18 @@ def _plaintext_links(config: zenoh.Config) -> list[str]:
 
 
 class IngestFunction(Protocol):
-    """The centre's ``ingest_batch_sliced``: one payload, the time, the AP id of its key;
-    awaited, it may let the loop run while a large batch goes in."""
+    """The centre's ``ingest_batch_sliced``: one payload, the time, the AP id of its key
+    and when the batch arrived; awaited, it may let the loop run while a large batch goes
+    in."""
 
-    def __call__(self, payload: bytes, now: float, *, key_ap_id: str) -> Awaitable[object]: ...
+    def __call__(
+        self, payload: bytes, now: float, *, key_ap_id: str, arrived_at: float
+    ) -> Awaitable[object]: ...
+
+
+ExpiredFunction = Callable[[str, float], bool]
+"""The centre's ``batch_expired``: whether a batch of an AP (the id of its key) that
+arrived at a time (s since the epoch) can no longer feed any window."""
 
 
 Put = Callable[[str, str], None]
@@ -252,7 +260,8 @@ class ZenohBus:
         self._capacity = settings.zenoh_queue_size
         self._byte_budget = settings.zenoh_queue_bytes
         self._max_batch_bytes = settings.zenoh_max_batch_bytes
-        self._queue: deque[tuple[str, bytes]] = deque()
+        self._queue: deque[tuple[str, bytes, float]] = deque()
+        """Key, payload and arrival time (s since the epoch) of each batch waiting."""
         # Payload bytes queued are ``_bytes_in - _bytes_out``: the callbacks add (under
         # ``_lock``), the drain task alone subtracts, so neither waits for the other; a
         # callback that reads ``_bytes_out`` a moment stale only sees the deque fuller.
@@ -271,7 +280,7 @@ class ZenohBus:
         self._lock = threading.Lock()
         self._errors = RateLimitedLog(log)
         self.received = 0
-        """Batches taken from the deque and ingested."""
+        """Batches taken from the deque: ingested, or expired (below)."""
         self.dropped = 0
         """Batches dropped by the callback: too large, or the deque was full, in batches or
         in bytes."""
@@ -286,15 +295,20 @@ class ZenohBus:
         """The payload bytes of every batch dropped."""
         self.missed = 0
         """Batches the miss listeners reported as lost for good (not recoverable)."""
+        self.expired = 0
+        """Batches dropped unread by the drain: they waited until every window they could
+        feed had closed (the centre's ``batch_expired``)."""
         self.probes_sent = 0
         self.fixes_offered = 0
 
     # -- lifecycle -----------------------------------------------------------------------
 
-    async def start(self, ingest: IngestFunction) -> None:
+    async def start(self, ingest: IngestFunction, expired: ExpiredFunction | None = None) -> None:
         """Open the session, declare the liveliness subscriber, start the publisher thread
         and the drain task, which hands every batch received to ``ingest(payload, now,
-        key_ap_id=...)``.
+        key_ap_id=..., arrived_at=...)``, except those that ``expired(key_ap_id,
+        arrived_at)`` says can no longer feed any window (dropped unread and counted: a
+        centre that has fallen behind spends its time on batches that still count).
 
         The observation subscribers follow :meth:`follow_registry`, which the composition
         root registers with the centre once this has returned. Raises ``RuntimeError``
@@ -322,7 +336,9 @@ class ZenohBus:
             self._alive_subscriber = session.liveliness().declare_subscriber(
                 liveliness_selector(self._prefix), self._on_alive, history=True
             )
-            self._drain_task = asyncio.create_task(self._drain(ingest), name="zenoh ingest")
+            self._drain_task = asyncio.create_task(
+                self._drain(ingest, expired), name="zenoh ingest"
+            )
         except BaseException:
             await self.stop()
             raise
@@ -432,7 +448,7 @@ class ZenohBus:
                     self.dropped_bytes += 1
                 return
             self._bytes_in += size  # reserved before the copy, which is outside the lock
-        item = (str(sample.key_expr), payload.to_bytes())
+        item = (str(sample.key_expr), payload.to_bytes(), self._clock())
         was_empty = not queue
         queue.append(item)
         if was_empty:
@@ -461,7 +477,7 @@ class ZenohBus:
             count,
         )
 
-    async def _drain(self, ingest: IngestFunction) -> None:
+    async def _drain(self, ingest: IngestFunction, expired: ExpiredFunction | None) -> None:
         queue = self._queue
         event = self._event
         clock = self._clock
@@ -480,13 +496,16 @@ class ZenohBus:
             until = timer() + _DRAIN_SLICE_S
             count = 0
             while queue:
-                key, payload = queue.popleft()
+                key, payload, arrived_at = queue.popleft()
                 self._bytes_out += len(payload)
                 count += 1
                 # What follows {prefix}/v1/obs/: an AP id, or (a deeper key) no AP's.
                 key_ap_id = key[cut:] if key.startswith(prefix) else key
+                if expired is not None and expired(key_ap_id, arrived_at):
+                    self.expired += 1
+                    continue
                 try:
-                    await ingest(payload, now, key_ap_id=key_ap_id)
+                    await ingest(payload, now, key_ap_id=key_ap_id, arrived_at=arrived_at)
                 except Exception:
                     self._errors.warning("ingest", now, "ingesting a batch failed", exc_info=True)
                 if count % 8 == 0 and timer() >= until:
@@ -602,6 +621,7 @@ class ZenohBus:
             "queue_bytes": self.queue_bytes,
             "queue_bytes_capacity": self._byte_budget,
             "batches_missed": self.missed,
+            "queue_expired": self.expired,
             "fixes_offered": self.fixes_offered,
             "puts": 0 if outbox is None else outbox.published,
             "publish_queue": 0 if outbox is None else outbox.depth,

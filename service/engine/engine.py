@@ -324,6 +324,15 @@ class Engine:
         The centre's clock-skew rule lets these through."""
         return self._windows.late(ts) and self._recovery.recoverable(ts, self._now)
 
+    def closed_until(self) -> float | None:
+        """Once recovery can take nothing more (its look-back has passed the windows
+        from before the first live one), the capture time (s) before which every vehicle
+        sample is late: the end of the last closed window. ``None`` while a late sample
+        may still be recovered."""
+        if self._recovery.open(self._now):
+            return None
+        return (self._windows.closed_through + 1) * self.settings.window_s
+
     def observe(self, ap_id: str, mac: str, rssi: float, ts: float) -> str | None:
         """Take one validated observation heard by ``ap_id``; return a reject cause or None.
 

@@ -58,6 +58,13 @@ class Recovery:
             return False
         return self.live_start is None or math.floor(ts / self.window_s) < self.live_start
 
+    def open(self, now: float) -> bool:
+        """Whether any sample could still be recoverable at ``now``: once the windows
+        before the first live one are all more than ``lookback_s`` old, none can."""
+        if self.lookback_s <= 0.0:
+            return False
+        return self.live_start is None or now - self.lookback_s < self.live_start * self.window_s
+
     def add(self, vehicle: str, ap_id: str, rssi: float, ts: float, now: float) -> str | None:
         """Keep one sample; ``None``, or ``overflow`` when the bounds are reached."""
         index = math.floor(ts / self.window_s)

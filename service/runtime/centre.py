@@ -62,6 +62,11 @@ log = logging.getLogger(__name__)
 PREDICTED = "predicted"
 """Case of a tracking fix for a window in which no AP heard the vehicle."""
 
+EXPIRY_MARGIN_S = 0.5
+"""What a batch's newest capture time may run ahead of its AP's last clock lead (s) when
+:meth:`Centre.batch_expired` judges it: the jitter of an agent's publishing and of the
+network."""
+
 _DRAFTS_PER_TICK = 200
 """Windows drafted per advance tick: about 10 ms of the loop at 50 µs a window, so ingest
 and requests keep flowing; a grace half of 0.25 s at 10 ms ticks drafts about 5,000."""
@@ -279,14 +284,36 @@ class Centre:
         *,
         key_ap_id: str | None = None,
         allowed_ap_ids: Collection[str] | None = None,
+        arrived_at: float | None = None,
     ) -> IngestReport:
         """:meth:`ingest_batch` as the transports call it, on the event loop: a large
         batch goes into the engine a slice at a time, the loop running between
         (:meth:`Ingest.ingest_batch_sliced
-        <service.runtime.ingest.Ingest.ingest_batch_sliced>`)."""
+        <service.runtime.ingest.Ingest.ingest_batch_sliced>`); ``arrived_at``: when it
+        arrived (s since the epoch), if it waited in a queue."""
         return await self._ingest.ingest_batch_sliced(
-            payload, now, key_ap_id=key_ap_id, allowed_ap_ids=allowed_ap_ids
+            payload,
+            now,
+            key_ap_id=key_ap_id,
+            allowed_ap_ids=allowed_ap_ids,
+            arrived_at=arrived_at,
         )
+
+    def batch_expired(self, ap_id: str, arrived_at: float) -> bool:
+        """Whether a batch of ``ap_id`` that arrived at ``arrived_at`` (s since the epoch)
+        and still waits in a queue can no longer feed any window: every window its
+        samples can be for has closed, and recovery takes nothing any more.
+
+        Its samples were captured at most the AP's clock lead (from its last batch,
+        :attr:`Ingest.clock_lead <service.runtime.ingest.Ingest.clock_lead>`) plus
+        :data:`EXPIRY_MARGIN_S` after it arrived. Unknown until the AP has had a batch
+        ingested: then never. Such a batch holds AP-to-AP frames too, which calibration
+        does without (the later batches carry more)."""
+        until = self.engine.closed_until()
+        if until is None:
+            return False
+        lead = self._ingest.clock_lead.get(ap_id)
+        return lead is not None and arrived_at + lead + EXPIRY_MARGIN_S < until
 
     @property
     def ingest_stats(self) -> IngestStats:

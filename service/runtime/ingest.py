@@ -201,6 +201,10 @@ class Ingest:
         self.stats = IngestStats()
         self.intake: dict[str, APIntake] = {}
         """Per owned AP that sent something: its batches since one was last accepted."""
+        self.clock_lead: dict[str, float] = {}
+        """Per owned AP, its last batch's newest capture time less the batch's arrival
+        time (s): how far ahead of the centre's clock the AP's clock runs, less the
+        batch's own delay (negative when it is behind, or slow to publish)."""
         self._reject_log = RateLimitedLog(log)
 
     def ingest_batch(
@@ -247,6 +251,7 @@ class Ingest:
         *,
         key_ap_id: str | None = None,
         allowed_ap_ids: Collection[str] | None = None,
+        arrived_at: float | None = None,
     ) -> IngestReport:
         """:meth:`ingest_batch` for the transports, on the event loop: the engine takes a
         large batch's observations :data:`SLICE_OBSERVATIONS` at a time, and the loop runs
@@ -257,7 +262,7 @@ class Ingest:
         ``late``, as it would had they arrived then; everything else is as
         :meth:`ingest_batch`."""
         now = self._clock() if now is None else now
-        admitted = self._admit(payload, now, key_ap_id, allowed_ap_ids)
+        admitted = self._admit(payload, now, key_ap_id, allowed_ap_ids, arrived_at)
         if isinstance(admitted, IngestReport):
             return admitted
         macs, values, times = admitted.columns
@@ -275,9 +280,12 @@ class Ingest:
         now: float,
         key_ap_id: str | None,
         allowed_ap_ids: Collection[str] | None,
+        arrived_at: float | None = None,
     ) -> IngestReport | _Admitted:
         """Decode and check one batch: the report of a batch dropped as a whole, or its
-        report so far and the columns of its observations within the clock skew."""
+        report so far and the columns of its observations within the clock skew. The
+        AP's clock lead is noted from them (``arrived_at``: when the batch arrived, if it
+        waited in a queue; else ``now``)."""
         registry = self._registry
         sender = key_ap_id if key_ap_id in registry.owned_aps else None
         try:
@@ -315,7 +323,10 @@ class Ingest:
         report.errors.extend(batch.errors[:_MAX_REPORT_ERRORS])
         if not batch.obs:
             return _Admitted(ap_id, report, ((), (), ()))
-        return _Admitted(ap_id, report, self._within_skew(batch.obs, now, report))
+        columns = self._within_skew(batch.obs, now, report)
+        if columns[2]:
+            self.clock_lead[ap_id] = max(columns[2]) - (now if arrived_at is None else arrived_at)
+        return _Admitted(ap_id, report, columns)
 
     def _feed(
         self,

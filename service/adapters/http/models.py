@@ -508,6 +508,13 @@ class ZenohHealth(BaseModel):
     batches_missed: Annotated[
         int, Field(description="Batches lost beyond the agents' recovery caches.")
     ] = 0
+    queue_expired: Annotated[
+        int,
+        Field(
+            description="Batches dropped unread: they waited in the queue until every "
+            "window they could feed had closed (a centre that fell behind)."
+        ),
+    ] = 0
     fixes_offered: Annotated[int, Field(description="Fixes handed to the publisher.")] = 0
     puts: Annotated[int, Field(description="Fixes and probe commands put.")] = 0
     publish_queue: int = 0

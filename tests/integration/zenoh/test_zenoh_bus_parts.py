@@ -57,8 +57,8 @@ async def test_stop_gives_up_on_queued_puts_after_the_zenoh_stop_timeout(
     )
     bus = SlowBus(settings)
 
-    async def ignore(_payload: bytes, _now: float, *, key_ap_id: str) -> None:
-        del key_ap_id
+    async def ignore(_payload: bytes, _now: float, *, key_ap_id: str, arrived_at: float) -> None:
+        del key_ap_id, arrived_at
 
     await bus.start(ignore)
     queued = 50  # 10 s of puts

@@ -589,3 +589,36 @@ async def test_a_large_batch_goes_in_a_slice_at_a_time_and_the_loop_runs_between
     assert sorted(set(kept_at_each_turn)) == [0, SLICE_OBSERVATIONS, 2 * SLICE_OBSERVATIONS]
     assert sliced.engine.vehicles == whole.engine.vehicles == count - 1
     assert sliced.advance(NOW + 10.0) == whole.advance(NOW + 10.0)
+
+
+async def test_a_queued_batch_expires_once_every_window_it_could_feed_has_closed(
+    make_centre: type[Centre],
+) -> None:
+    """``batch_expired``, which the zenoh drain asks of every batch waiting: a batch has
+    expired when its samples (captured no later than its arrival plus its AP's clock
+    lead, plus the margin) are all for windows already closed, and recovery can take
+    nothing more; until its AP has had a batch ingested, or while recovery is open,
+    never."""
+    centre = make_centre(window_s=1.0, grace_s=0.5, recovery_lookback_s=10.0)
+    assert not centre.batch_expired("L-0", NOW - 100.0)  # no lead known for L-0 yet
+    # L-0's clock runs 0.3 s ahead: its newest sample, 0.3 s after the batch arrived.
+    report = await centre.ingest_batch_sliced(
+        batch(obs=[obs(ts=NOW + 0.1), obs(ts=NOW + 0.3)]), NOW, arrived_at=NOW
+    )
+    assert report.accepted == 2
+    centre.advance(NOW + 2.0)  # the first live window, NOW's, closes
+    # Recovery is open (the look-back still covers windows before the first live one).
+    assert centre.engine.closed_until() is None
+    assert not centre.batch_expired("L-0", NOW - 50.0)
+    centre.advance(NOW + 20.0)  # windows through NOW + 18 closed; recovery has closed
+    until = centre.engine.closed_until()
+    assert until == NOW + 19.0
+    # Arrived at A, its samples were captured by A + 0.3 (+ 0.5 margin): expired when
+    # that is before the end of the last closed window.
+    assert centre.batch_expired("L-0", until - 0.81)
+    assert not centre.batch_expired("L-0", until - 0.79)
+    assert not centre.batch_expired("L-1", until - 5.0)  # L-1 has sent nothing
+    # What the check says matches what ingesting the batch would do.
+    late = [obs(ts=until - 0.81 + 0.3)]
+    report = centre.ingest_batch(batch(seq=1, obs=late), NOW + 20.0)
+    assert report.rejected == {"late": 1}

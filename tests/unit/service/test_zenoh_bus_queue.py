@@ -75,10 +75,21 @@ class Harness:
         self.bus = bus
         self.session: zenoh.Session | None = None
         self.ingested: list[tuple[bytes, str]] = []
+        self.arrivals: list[float] = []
+        self.expired_before: float | None = None
+        """Batches that arrived before this (s since the epoch) have expired."""
+        self.asked: list[tuple[str, float]] = []
 
-    async def ingest(self, payload: bytes, now: float, *, key_ap_id: str) -> None:
-        del now
+    async def ingest(
+        self, payload: bytes, now: float, *, key_ap_id: str, arrived_at: float
+    ) -> None:
+        assert arrived_at <= now
         self.ingested.append((payload, key_ap_id))
+        self.arrivals.append(arrived_at)
+
+    def expired(self, ap_id: str, arrived_at: float) -> bool:
+        self.asked.append((ap_id, arrived_at))
+        return self.expired_before is not None and arrived_at < self.expired_before
 
     def put(self, data: bytes) -> None:
         assert self.session is not None
@@ -110,7 +121,7 @@ async def open_harness(tmp_path: Path, **changes: Any) -> Harness:
     bus = ZenohBus(settings)
     harness = Harness(bus)
     try:
-        await bus.start(harness.ingest)
+        await bus.start(harness.ingest, harness.expired)
         bus.follow_registry(Registry())
         harness.session = client(f"tcp/127.0.0.1:{port}")
         # The client's puts reach the bus's subscriber once the subscription is known to
@@ -124,6 +135,8 @@ async def open_harness(tmp_path: Path, **changes: Any) -> Harness:
         await harness.close()
         raise
     harness.ingested.clear()
+    harness.arrivals.clear()
+    harness.asked.clear()
     return harness
 
 
@@ -223,3 +236,27 @@ async def test_a_batch_beyond_the_largest_is_dropped_and_one_of_the_largest_take
         assert h.bus.queue_bytes == 0
     finally:
         await h.close()
+
+
+async def test_batches_that_can_feed_no_window_are_dropped_unread_and_the_rest_go_in(
+    small_budget: Harness,
+) -> None:
+    """The drain asks, per batch, whether it has expired (the centre's ``batch_expired``,
+    given the AP of its key and its arrival time); an expired batch is counted and never
+    ingested, and the batches after it go in, in order."""
+    h = small_budget
+    for tag in range(3):
+        h.put(payload(tag, 100))
+    assert hold_until(lambda: h.seen() == 3), h.status()
+    time.sleep(0.05)
+    h.expired_before = time.time()  # the three waiting have expired; what comes next not
+    h.put(payload(3, 100))
+    assert hold_until(lambda: h.seen() == 4), h.status()
+    assert await until(lambda: len(h.ingested) == 1)
+    assert [data[:6] for data, _ in h.ingested] == [b"000003"]
+    assert h.arrivals[0] >= h.expired_before
+    status = h.status()
+    assert status["queue_expired"] == 3
+    assert (status["queue_depth"], status["queue_bytes"], status["queue_dropped"]) == (0, 0, 0)
+    assert [ap for ap, _ in h.asked] == ["L-0000"] * 4
+    assert [arrived < h.expired_before for _, arrived in h.asked] == [True, True, True, False]
