@@ -513,7 +513,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 end = time.monotonic() + args.duration
                 while (left := end - time.monotonic()) > 0:
                     await asyncio.sleep(min(RSS_EVERY_S, left))
-                    rss.append((time.time() - results["t0"], tree_rss_bytes(centre.pid)))
+                    # Off the loop, which reads the fixes whose latency is measured.
+                    sample = await asyncio.to_thread(tree_rss_bytes, centre.pid)
+                    rss.append((time.time() - results["t0"], sample))
                 results["rss"] = rss
                 results["after"] = await asyncio.to_thread(scrape, client)
                 results["t1"] = time.time()

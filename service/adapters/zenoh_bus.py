@@ -139,9 +139,9 @@ class IngestFunction(Protocol):
     ) -> Awaitable[object]: ...
 
 
-ExpiredFunction = Callable[[str, float], bool]
+ExpiredFunction = Callable[[str, float, float], bool]
 """The centre's ``batch_expired``: whether a batch of an AP (the id of its key) that
-arrived at a time (s since the epoch) can no longer feed any window."""
+arrived at a time and still waits at another (s since the epoch) can feed no window."""
 
 
 Put = Callable[[str, str], None]
@@ -307,7 +307,7 @@ class ZenohBus:
         """Open the session, declare the liveliness subscriber, start the publisher thread
         and the drain task, which hands every batch received to ``ingest(payload, now,
         key_ap_id=..., arrived_at=...)``, except those that ``expired(key_ap_id,
-        arrived_at)`` says can no longer feed any window (dropped unread and counted: a
+        arrived_at, now)`` says can feed no window any more (dropped unread and counted: a
         centre that has fallen behind spends its time on batches that still count).
 
         The observation subscribers follow :meth:`follow_registry`, which the composition
@@ -501,13 +501,15 @@ class ZenohBus:
                 count += 1
                 # What follows {prefix}/v1/obs/: an AP id, or (a deeper key) no AP's.
                 key_ap_id = key[cut:] if key.startswith(prefix) else key
-                if expired is not None and expired(key_ap_id, arrived_at):
+                if expired is not None and expired(key_ap_id, arrived_at, now):
                     self.expired += 1
-                    continue
-                try:
-                    await ingest(payload, now, key_ap_id=key_ap_id, arrived_at=arrived_at)
-                except Exception:
-                    self._errors.warning("ingest", now, "ingesting a batch failed", exc_info=True)
+                else:
+                    try:
+                        await ingest(payload, now, key_ap_id=key_ap_id, arrived_at=arrived_at)
+                    except Exception:
+                        self._errors.warning(
+                            "ingest", now, "ingesting a batch failed", exc_info=True
+                        )
                 if count % 8 == 0 and timer() >= until:
                     break
             self.received += count

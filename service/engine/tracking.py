@@ -133,10 +133,15 @@ class RoadTrackers:
         self._dirty = True
 
     def exponent_shifts(self) -> dict[str, float]:
-        """Per tracked road, how far the tracker's learnt path-loss exponent is from the
-        calibration's (:attr:`ParticleTracker.exponent_shift`): a large shift says the
-        calibration does not fit the road's vehicles."""
-        return {road_id: tracker.exponent_shift for road_id, tracker in self._trackers.items()}
+        """Per tracked road of the registry, how far the tracker's learnt path-loss
+        exponent is from the calibration's (:attr:`ParticleTracker.exponent_shift`): a
+        large shift says the calibration does not fit the road's vehicles."""
+        trackers = self._trackers
+        return {
+            road.road_id: trackers[road.road_id].exponent_shift
+            for road in self.registry.roads
+            if road.road_id in trackers
+        }
 
     def has_fit(self, road_id: str) -> bool:
         """Whether the road's radio parameters have been fitted yet."""

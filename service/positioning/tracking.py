@@ -145,6 +145,7 @@ def _weighted_median(values: Float32Array, weights: Float32Array) -> FloatArray:
     faster than ``argsort``, and ties (which hold one value) fall in column order.
     """
     rows, n = values.shape
+    # Negative values' bits would order wrongly: the caller passes speeds, |v|.
     shift = max(n - 1, 1).bit_length()
     keys = values.view(np.int32).astype(np.int64)
     keys <<= shift

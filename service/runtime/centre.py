@@ -299,20 +299,26 @@ class Centre:
             arrived_at=arrived_at,
         )
 
-    def batch_expired(self, ap_id: str, arrived_at: float) -> bool:
-        """Whether a batch of ``ap_id`` that arrived at ``arrived_at`` (s since the epoch)
-        and still waits in a queue can no longer feed any window: every window its
-        samples can be for has closed, and recovery takes nothing any more.
+    def batch_expired(self, ap_id: str, arrived_at: float, now: float) -> bool:
+        """Whether a batch of ``ap_id`` that arrived at ``arrived_at`` and still waits in a
+        queue at ``now`` (s since the epoch) can feed no window any more: it has waited
+        longer than a window and its grace (the centre is behind), every window its
+        vehicle samples can be for has closed, and recovery takes nothing any more.
 
-        Its samples were captured at most the AP's clock lead (from its last batch,
-        :attr:`Ingest.clock_lead <service.runtime.ingest.Ingest.clock_lead>`) plus
-        :data:`EXPIRY_MARGIN_S` after it arrived. Unknown until the AP has had a batch
-        ingested: then never. Such a batch holds AP-to-AP frames too, which calibration
-        does without (the later batches carry more)."""
+        Its samples were captured at most the AP's clock lead
+        (:meth:`Ingest.clock_lead <service.runtime.ingest.Ingest.clock_lead>`) plus
+        :data:`EXPIRY_MARGIN_S` after it arrived. Never before the AP has had a batch
+        ingested. A batch that arrives is ingested at once whenever the centre keeps
+        up, so its AP's lead stays current. What such a batch is lost with: its AP-to-AP
+        frames (calibration), its AP's liveness (``ap_down_after_s``) and its sequence
+        number (a gap, later)."""
+        settings = self.settings
+        if now - arrived_at <= settings.window_s + settings.grace_s:
+            return False
         until = self.engine.closed_until()
         if until is None:
             return False
-        lead = self._ingest.clock_lead.get(ap_id)
+        lead = self._ingest.clock_lead(ap_id)
         return lead is not None and arrived_at + lead + EXPIRY_MARGIN_S < until
 
     @property

@@ -76,6 +76,10 @@ SLICE_OBSERVATIONS: Final = 2_000
 """Observations the engine takes from one batch before :meth:`Ingest.ingest_batch_sliced`
 lets the event loop run (about 5 ms of ingest here)."""
 
+LEAD_MEMORY_S: Final = 30.0
+"""How long an AP's largest clock lead is kept against smaller ones (s): a clock that is
+set back shows within this."""
+
 
 def pseudonymiser(secret: bytes) -> Callable[[str], str]:
     """Keyed hash of a vehicle MAC, shaped as a locally administered unicast MAC."""
@@ -201,10 +205,8 @@ class Ingest:
         self.stats = IngestStats()
         self.intake: dict[str, APIntake] = {}
         """Per owned AP that sent something: its batches since one was last accepted."""
-        self.clock_lead: dict[str, float] = {}
-        """Per owned AP, its last batch's newest capture time less the batch's arrival
-        time (s): how far ahead of the centre's clock the AP's clock runs, less the
-        batch's own delay (negative when it is behind, or slow to publish)."""
+        self._leads: dict[str, tuple[float, float]] = {}
+        """Per AP, its clock lead (see :meth:`clock_lead`) and when it was taken."""
         self._reject_log = RateLimitedLog(log)
 
     def ingest_batch(
@@ -325,7 +327,10 @@ class Ingest:
             return _Admitted(ap_id, report, ((), (), ()))
         columns = self._within_skew(batch.obs, now, report)
         if columns[2]:
-            self.clock_lead[ap_id] = max(columns[2]) - (now if arrived_at is None else arrived_at)
+            lead = max(columns[2]) - (now if arrived_at is None else arrived_at)
+            held = self._leads.get(ap_id)
+            if held is None or lead >= held[0] or now - held[1] > LEAD_MEMORY_S:
+                self._leads[ap_id] = (lead, now)
         return _Admitted(ap_id, report, columns)
 
     def _feed(
@@ -362,6 +367,16 @@ class Ingest:
                 cause, now, "rejected %d observations of AP %s (%s)%s", count, ap_id, cause, example
             )
         return report
+
+    def clock_lead(self, ap_id: str) -> float | None:
+        """How far the newest capture time of an AP's batches ran ahead of their arrival
+        (s): the AP's clock's lead on the centre's, less its batches' own delay (negative
+        when it is behind, or slow to publish). The largest of its batches' (their newest
+        sample kept by the clock-skew rule) over about :data:`LEAD_MEMORY_S`, so that one
+        batch that arrived late (a resend, a stall) does not lower it; ``None`` before the
+        AP's first such batch."""
+        held = self._leads.get(ap_id)
+        return None if held is None else held[0]
 
     def _within_skew(
         self, obs: list[tuple[str, float, float]], now: float, report: IngestReport

@@ -595,12 +595,12 @@ async def test_a_queued_batch_expires_once_every_window_it_could_feed_has_closed
     make_centre: type[Centre],
 ) -> None:
     """``batch_expired``, which the zenoh drain asks of every batch waiting: a batch has
-    expired when its samples (captured no later than its arrival plus its AP's clock
-    lead, plus the margin) are all for windows already closed, and recovery can take
-    nothing more; until its AP has had a batch ingested, or while recovery is open,
-    never."""
+    expired when it has waited longer than a window and its grace and its samples
+    (captured no later than its arrival plus its AP's clock lead, plus the margin) are
+    all for windows already closed, once recovery can take nothing more; until its AP
+    has had a batch ingested, or while recovery is open, never."""
     centre = make_centre(window_s=1.0, grace_s=0.5, recovery_lookback_s=10.0)
-    assert not centre.batch_expired("L-0", NOW - 100.0)  # no lead known for L-0 yet
+    assert not centre.batch_expired("L-0", NOW - 100.0, NOW)  # no lead known for L-0 yet
     # L-0's clock runs 0.3 s ahead: its newest sample, 0.3 s after the batch arrived.
     report = await centre.ingest_batch_sliced(
         batch(obs=[obs(ts=NOW + 0.1), obs(ts=NOW + 0.3)]), NOW, arrived_at=NOW
@@ -609,16 +609,48 @@ async def test_a_queued_batch_expires_once_every_window_it_could_feed_has_closed
     centre.advance(NOW + 2.0)  # the first live window, NOW's, closes
     # Recovery is open (the look-back still covers windows before the first live one).
     assert centre.engine.closed_until() is None
-    assert not centre.batch_expired("L-0", NOW - 50.0)
-    centre.advance(NOW + 20.0)  # windows through NOW + 18 closed; recovery has closed
+    assert not centre.batch_expired("L-0", NOW - 50.0, NOW + 2.0)
+    now = NOW + 20.0
+    centre.advance(now)  # windows through NOW + 18 closed; recovery has closed
     until = centre.engine.closed_until()
     assert until == NOW + 19.0
     # Arrived at A, its samples were captured by A + 0.3 (+ 0.5 margin): expired when
     # that is before the end of the last closed window.
-    assert centre.batch_expired("L-0", until - 0.81)
-    assert not centre.batch_expired("L-0", until - 0.79)
-    assert not centre.batch_expired("L-1", until - 5.0)  # L-1 has sent nothing
+    assert centre.batch_expired("L-0", until - 0.81, now)
+    assert not centre.batch_expired("L-0", until - 0.79, now)
+    assert not centre.batch_expired("L-1", until - 5.0, now)  # L-1 has sent nothing
     # What the check says matches what ingesting the batch would do.
     late = [obs(ts=until - 0.81 + 0.3)]
-    report = centre.ingest_batch(batch(seq=1, obs=late), NOW + 20.0)
+    report = centre.ingest_batch(batch(seq=1, obs=late), now)
     assert report.rejected == {"late": 1}
+
+
+async def test_one_late_batch_neither_silences_its_ap_nor_lowers_its_lead(
+    make_centre: type[Centre],
+) -> None:
+    """A batch that arrives with old samples (a resend, a stall) says nothing about the
+    AP's clock: its lead stays the largest of the last 30 s, and a batch that has not
+    waited (the centre keeps up) is never expired, whatever the lead."""
+    centre = make_centre(window_s=1.0, grace_s=0.5, recovery_lookback_s=0.0)
+    fresh = await centre.ingest_batch_sliced(batch(obs=[obs(ts=NOW - 0.05)]), NOW, arrived_at=NOW)
+    assert fresh.accepted == 1
+    centre.advance(NOW + 30.0)
+    # 8 s late: its samples' windows have closed.
+    stale = batch(seq=1, obs=[obs(ts=NOW + 21.9)])
+    report = await centre.ingest_batch_sliced(stale, NOW + 30.0, arrived_at=NOW + 30.0)
+    assert report.rejected == {"late": 1}
+    # Windows through NOW + 28 have closed. A batch that arrived just now goes in; one
+    # that waited is judged on the fresh batch's lead (-0.05 s), not the stale one's
+    # (-8.1 s, with which any batch would have expired).
+    assert centre.engine.closed_until() == NOW + 29.0
+    assert not centre.batch_expired("L-0", NOW + 30.0, NOW + 30.0)
+    assert not centre.batch_expired("L-0", NOW + 28.56, NOW + 30.1)  # by 29.01
+    assert centre.batch_expired("L-0", NOW + 28.5, NOW + 30.1)  # captured by 28.95
+    # After 30 s without a larger one, the AP's lead is its latest: -8 s.
+    centre.advance(NOW + 62.0)
+    report = await centre.ingest_batch_sliced(
+        batch(seq=2, obs=[obs(ts=NOW + 54.0)]), NOW + 62.0, arrived_at=NOW + 62.0
+    )
+    assert report.rejected == {"late": 1}
+    assert centre.engine.closed_until() == NOW + 61.0
+    assert centre.batch_expired("L-0", NOW + 60.55, NOW + 62.1)  # by 53.05

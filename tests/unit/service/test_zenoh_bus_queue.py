@@ -87,7 +87,8 @@ class Harness:
         self.ingested.append((payload, key_ap_id))
         self.arrivals.append(arrived_at)
 
-    def expired(self, ap_id: str, arrived_at: float) -> bool:
+    def expired(self, ap_id: str, arrived_at: float, now: float) -> bool:
+        assert arrived_at <= now
         self.asked.append((ap_id, arrived_at))
         return self.expired_before is not None and arrived_at < self.expired_before
 
