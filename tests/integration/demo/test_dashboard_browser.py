@@ -29,6 +29,7 @@ def test_the_dashboard_of_a_running_demo_shows_vehicles_moving_and_a_selection(
     tmp_path: Path,
 ) -> None:
     need_chromium("the dashboard's browser test")
+    from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import Page, sync_playwright
 
     def fix_positions(page: Page) -> dict[str, tuple[float, float]]:
@@ -89,16 +90,28 @@ def test_the_dashboard_of_a_running_demo_shows_vehicles_moving_and_a_selection(
                     moved = [m for m in before if m in after and after[m] != before[m]]
                 assert moved, f"no vehicle moved in 15 s: {before}"
 
-                # Select a vehicle on the map: its range circles and case appear.
+                # Select a vehicle on the map: its range circles and case appear. A vehicle
+                # listed may leave the map (and its marker the page) before its click: then
+                # the next one, from a fresh list after eight.
                 selected = ""
-                for mac in clickable(page)[:8]:
-                    page.locator(f'{MARKER}[data-mac="{mac}"] circle.hit').click(
-                        force=True, timeout=5_000
-                    )
-                    selected = page.get_attribute('[data-testid="selected-vehicle"]', "data-mac")
+                tried: list[str] = []
+                for _round in range(3):
+                    for mac in clickable(page)[:8]:
+                        tried.append(mac)
+                        try:
+                            page.locator(f'{MARKER}[data-mac="{mac}"] circle.hit').click(
+                                force=True, timeout=2_000
+                            )
+                        except PlaywrightError:
+                            continue
+                        selected = (
+                            page.get_attribute('[data-testid="selected-vehicle"]', "data-mac") or ""
+                        )
+                        if selected:
+                            break
                     if selected:
                         break
-                assert selected, "clicking a vehicle selected nothing"
+                assert selected, f"clicking a vehicle selected nothing (tried {tried})"
                 page.locator('[data-testid="range-circle"]').first.wait_for(
                     state="attached", timeout=15_000
                 )
