@@ -299,10 +299,12 @@ class Layout:
 @dataclass(frozen=True, slots=True)
 class _Columns:
     """A layout's arrays column-major (columns × rows), as the likelihood's work arrays
-    are laid out, with a trailing axis for the points; the reading terms' of the heard
-    columns only."""
+    are laid out, with a trailing axis for the points: each column's AP position along
+    and across the road (m, float32), the reading terms' of the heard columns only, the
+    detection base."""
 
-    index: IntArray
+    s: Float32Array
+    t: Float32Array
     q_offset: Float32Array
     q_slope: Float32Array
     q_base: npt.NDArray[np.int32]
@@ -310,10 +312,12 @@ class _Columns:
     heard: int
 
     @classmethod
-    def of(cls, layout: Layout) -> _Columns:
+    def of(cls, layout: Layout, road: RoadModel) -> _Columns:
         heard = layout.heard
+        index = layout.index.T
         return cls(
-            np.ascontiguousarray(layout.index.T),
+            road.ap_s.astype(np.float32)[index][:, :, None],
+            road.ap_t.astype(np.float32)[index][:, :, None],
             np.ascontiguousarray(layout.q_offset[:, :heard].T)[:, :, None],
             np.ascontiguousarray(layout.q_slope[:, :heard].T)[:, :, None],
             np.ascontiguousarray(layout.q_base[:, :heard].T)[:, :, None],
@@ -484,20 +488,17 @@ class RadioLikelihood:
         as ``L = ln(d²)``; the reading terms come from the reading table (heard columns
         only: silent ones have none), the detection terms from the detection table.
         """
-        ap_s = self.road.ap_s.astype(np.float32)
-        ap_t = self.road.ap_t.astype(np.float32)
         rows, n = s.shape
         total = np.empty(s.shape, dtype=np.float32)
         tables = (self._reading_table.ravel(), self.detection_table())
         scratch = _Scratch(layout.index.shape[1], min(_CHUNK, rows), n)
-        columns = _Columns.of(layout)
-        col_s, col_t = ap_s[columns.index][:, :, None], ap_t[columns.index][:, :, None]
+        columns = _Columns.of(layout, self.road)
         for begin in range(0, rows, _CHUNK):
             part = slice(begin, begin + _CHUNK)
             g, w = scratch.of(min(_CHUNK, rows - begin))[:2]
-            np.subtract(s[part][None, :, :], col_s[:, part], out=g)
+            np.subtract(s[part][None, :, :], columns.s[:, part], out=g)
             np.multiply(g, g, out=g)
-            np.subtract(t[part][None, :, :], col_t[:, part], out=w)
+            np.subtract(t[part][None, :, :], columns.t[:, part], out=w)
             np.multiply(w, w, out=w)
             np.add(g, w, out=g)
             self._terms(columns, part, scratch, tables, total[part])
@@ -513,18 +514,16 @@ class RadioLikelihood:
         The same numbers as :meth:`log_likelihood` on the flattened grid, bit for bit, at
         less cost: the squared offsets along and across are worked once per grid line.
         """
-        ap_s = self.road.ap_s.astype(np.float32)
-        ap_t = self.road.ap_t.astype(np.float32)
         rows, along = s_along.shape
         across = len(t_across)
         width = layout.index.shape[1]
         total = np.empty((rows, along * across), dtype=np.float32)
         tables = (self._reading_table.ravel(), self.detection_table())
         scratch = _Scratch(width, min(_CHUNK, rows), along * across)
-        columns = _Columns.of(layout)
-        ds = s_along[None, :, :] - ap_s[columns.index][:, :, None]
+        columns = _Columns.of(layout, self.road)
+        ds = s_along[None, :, :] - columns.s
         np.multiply(ds, ds, out=ds)
-        dt = t_across[None, None, :] - ap_t[columns.index][:, :, None]
+        dt = t_across[None, None, :] - columns.t
         np.multiply(dt, dt, out=dt)
         for begin in range(0, rows, _CHUNK):
             part = slice(begin, begin + _CHUNK)
